@@ -1,0 +1,45 @@
+"""Where the benchmark's shipped data lives.
+
+In a source checkout the data folders sit at the repository root (robots/, scenes/, tasks/,
+baselines/); an installed wheel carries them under rimbench/_data/ (see pyproject.toml).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from rimbench.errors import RimbenchError
+
+_PACKAGE = Path(__file__).resolve().parent
+DATA_FOLDERS = ("robots", "scenes", "tasks", "baselines")
+
+
+def data_root() -> Path:
+    """The folder holding robots/, scenes/, tasks/ and baselines/."""
+    installed = _PACKAGE / "_data"
+    if (installed / "robots").is_dir():
+        return installed
+    checkout = _PACKAGE.parent
+    if (checkout / "robots").is_dir():
+        return checkout
+    raise RimbenchError(f"rimbench data folders not found under {installed} or {checkout}")
+
+
+def data_path(folder: str, *parts: str) -> Path:
+    """Path of a shipped file, e.g. data_path("robots", "tiago_dual", "tiago_dual.urdf")."""
+    if folder not in DATA_FOLDERS:
+        raise ValueError(f"unknown data folder {folder!r}; expected one of {DATA_FOLDERS}")
+    return data_root().joinpath(folder, *parts)
+
+
+def cache_dir() -> Path:
+    """Root of rimbench's on-disk caches ($RIMBENCH_CACHE, default ~/.cache/rimbench)."""
+    root = os.environ.get("RIMBENCH_CACHE")
+    if root:
+        path = Path(root).expanduser()
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        path = Path(base) / "rimbench"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
