@@ -1,0 +1,198 @@
+"""Load and check a URDF robot description.
+
+yourdfpy parses the model; before that we walk the XML ourselves so that a malformed file,
+an unknown joint type, a kinematic loop or a missing mesh is reported on one line naming
+the file, the line and the element, instead of a traceback from deep inside a parser.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote, urlparse
+
+import numpy as np
+import yourdfpy
+from lxml import etree
+
+from rimbench.errors import RimbenchError
+
+# Joint types the MuJoCo builder turns into MuJoCo joints (or welds, for fixed).
+SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
+# Valid URDF joint types that the builder cannot express as one MuJoCo joint.
+UNSUPPORTED_JOINT_TYPES = ("floating", "planar")
+MESH_EXTENSIONS = (".stl", ".obj", ".dae", ".ply", ".glb", ".gltf")
+
+
+@dataclass
+class RobotDescription:
+    """A parsed, validated URDF: the yourdfpy model plus the kinematic tree and mesh paths."""
+
+    path: Path
+    urdf: yourdfpy.URDF
+    root_link: str
+    # child link -> its parent joint; parent link -> its child joints, in file order.
+    parent_joint: dict[str, yourdfpy.Joint] = field(default_factory=dict)
+    child_joints: dict[str, list[yourdfpy.Joint]] = field(default_factory=dict)
+    # mesh filename as written in the URDF -> resolved file on disk
+    mesh_files: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.urdf.robot.name
+
+    @property
+    def links(self) -> dict[str, yourdfpy.Link]:
+        return self.urdf.link_map
+
+    @property
+    def joints(self) -> dict[str, yourdfpy.Joint]:
+        return self.urdf.joint_map
+
+    def material_rgba(self, material: yourdfpy.Material | None) -> np.ndarray | None:
+        """The colour of a visual's material, following references to robot-level materials."""
+        if material is None:
+            return None
+        if material.color is not None:
+            return np.asarray(material.color.rgba, dtype=float)
+        named = self.urdf._material_map.get(material.name) if material.name else None
+        if named is not None and named.color is not None:
+            return np.asarray(named.color.rgba, dtype=float)
+        return None
+
+
+def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs: dict[str, Path]) -> Path:
+    """Where a URDF mesh reference points: package://pkg/rel, file://abs, or a relative path.
+
+    A ROS package is found in `package_dirs` or, as a ROS workspace lays it out, as a folder
+    named after the package in the URDF's folder or one of its ancestors.
+    """
+    if filename.startswith("package://"):
+        rest = filename[len("package://"):]
+        package, _, rel = rest.partition("/")
+        roots = [package_dirs[package]] if package in package_dirs else []
+        for ancestor in [urdf_dir, *urdf_dir.parents]:
+            if ancestor.name == package:
+                roots.append(ancestor)
+            roots.append(ancestor / package)
+        for root in roots:
+            candidate = root / rel
+            if candidate.is_file():
+                return candidate
+        return (roots[0] / rel) if roots else Path(rel)
+    if filename.startswith("file://"):
+        return Path(unquote(urlparse(filename).path))
+    path = Path(filename)
+    return path if path.is_absolute() else urdf_dir / path
+
+
+def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike] | None = None
+              ) -> RobotDescription:
+    """Parse and validate a URDF file; every problem is a RimbenchError naming file and element."""
+    path = Path(path)
+    if not path.is_file():
+        raise RimbenchError(f"{path}: URDF file not found")
+    packages = {k: Path(v) for k, v in (package_dirs or {}).items()}
+    try:
+        tree = etree.parse(str(path))
+    except etree.XMLSyntaxError as exc:
+        raise RimbenchError(f"{path}:{exc.lineno}: malformed URDF: {exc.msg}") from None
+    robot = tree.getroot()
+    if robot.tag != "robot":
+        raise RimbenchError(f"{path}:{robot.sourceline}: malformed URDF: root element is "
+                            f"<{robot.tag}>, expected <robot>")
+
+    def where(element) -> str:
+        return f"{path}:{element.sourceline}"
+
+    links = {}
+    for link in robot.findall("link"):
+        name = link.get("name")
+        if not name:
+            raise RimbenchError(f"{where(link)}: <link> without a name")
+        if name in links:
+            raise RimbenchError(f"{where(link)}: link '{name}' defined twice")
+        links[name] = link
+
+    parents: dict[str, str] = {}          # child link -> parent joint name
+    edges: dict[str, list[str]] = {}      # parent link -> child links
+    for joint in robot.findall("joint"):
+        name = joint.get("name")
+        jtype = joint.get("type")
+        if not name:
+            raise RimbenchError(f"{where(joint)}: <joint> without a name")
+        if jtype in UNSUPPORTED_JOINT_TYPES:
+            raise RimbenchError(f"{where(joint)}: joint '{name}': joint type '{jtype}' is not "
+                                f"supported (supported: {', '.join(SUPPORTED_JOINT_TYPES)})")
+        if jtype not in SUPPORTED_JOINT_TYPES:
+            raise RimbenchError(f"{where(joint)}: joint '{name}': unknown joint type '{jtype}' "
+                                f"(supported: {', '.join(SUPPORTED_JOINT_TYPES)})")
+        ends = {}
+        for end in ("parent", "child"):
+            element = joint.find(end)
+            link_name = element.get("link") if element is not None else None
+            if not link_name:
+                raise RimbenchError(f"{where(joint)}: joint '{name}' has no <{end} link=...>")
+            if link_name not in links:
+                raise RimbenchError(f"{where(joint)}: joint '{name}': {end} link '{link_name}' "
+                                    f"is not defined")
+            ends[end] = link_name
+        child = ends["child"]
+        if child in parents:
+            raise RimbenchError(f"{where(joint)}: joint '{name}': kinematic loop: link '{child}' "
+                                f"already has parent joint '{parents[child]}'")
+        if jtype in ("revolute", "prismatic"):
+            limit = joint.find("limit")
+            if limit is None or limit.get("lower") is None or limit.get("upper") is None:
+                raise RimbenchError(f"{where(joint)}: {jtype} joint '{name}' needs "
+                                    f"<limit lower=... upper=...>")
+        parents[child] = name
+        edges.setdefault(ends["parent"], []).append(child)
+
+    roots = [name for name in links if name not in parents]
+    if len(roots) != 1:
+        if not roots:
+            raise RimbenchError(f"{path}: kinematic loop: every link has a parent joint")
+        raise RimbenchError(f"{path}: the URDF has {len(roots)} root links ({', '.join(roots)}); "
+                            f"expected one tree")
+    reached, stack = set(), [roots[0]]
+    while stack:
+        link = stack.pop()
+        reached.add(link)
+        stack.extend(edges.get(link, []))
+    if len(reached) != len(links):
+        cut_off = sorted(set(links) - reached)
+        raise RimbenchError(f"{path}: kinematic loop: links {', '.join(cut_off)} are not reachable "
+                            f"from the root link '{roots[0]}'")
+
+    mesh_files: dict[str, Path] = {}
+    for link_name, link in links.items():
+        for kind in ("visual", "collision"):
+            for mesh in link.findall(f"{kind}/geometry/mesh"):
+                filename = mesh.get("filename")
+                if not filename:
+                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh has no "
+                                        f"filename")
+                resolved = resolve_mesh_path(filename, path.parent, packages)
+                if resolved.suffix.lower() not in MESH_EXTENSIONS:
+                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh "
+                                        f"'{filename}': unsupported mesh format "
+                                        f"(supported: {', '.join(MESH_EXTENSIONS)})")
+                if not resolved.is_file():
+                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh "
+                                        f"'{filename}' not found (looked for {resolved})")
+                mesh_files[filename] = resolved
+
+    try:
+        model = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
+                                   filename_handler=lambda fname: str(mesh_files.get(fname, fname)))
+    except Exception as exc:  # yourdfpy raises many types on bad attribute values
+        raise RimbenchError(f"{path}: could not parse URDF: {type(exc).__name__}: {exc}") from None
+
+    parent_joint, child_joints = {}, {}
+    for joint in model.robot.joints:
+        parent_joint[joint.child] = joint
+        child_joints.setdefault(joint.parent, []).append(joint)
+    return RobotDescription(path=path, urdf=model, root_link=roots[0], parent_joint=parent_joint,
+                            child_joints=child_joints, mesh_files=mesh_files)

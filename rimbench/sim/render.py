@@ -1,0 +1,147 @@
+"""Off-screen RGB-D rendering: one mjr_render + one mjr_readPixels gives RGB and depth.
+
+mujoco.Renderer renders once per buffer kind; reading both buffers after a single render
+halves the cost on a software rasteriser (reference card §5). Depth is the z-buffer,
+linearised with the model's near/far planes into metres along the optical axis (what
+Habitat's depth sensor reports), then clipped to the camera's range.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+import rimbench  # noqa: F401  (selects the GL backend before mujoco creates a context)
+from rimbench.errors import RimbenchError
+from rimbench.sim.gl import INSTALL_HINT
+from rimbench.sim.noise import D435DepthNoise
+
+# MuJoCo >= 3.3 can store reversed-Z depth (1 at the near plane, 0 at the far plane),
+# which keeps float precision at long range.
+_REVERSED_Z = hasattr(mujoco, "mjtDepthMap")
+
+
+@dataclass
+class Frame:
+    rgb: np.ndarray                      # (H, W, 3) uint8
+    depth: np.ndarray | None = None      # (H, W) float32 metres
+    segmentation: np.ndarray | None = None   # (H, W) int32 geom id, -1 for background
+
+
+def _gl_context(width: int, height: int):
+    try:
+        context = mujoco.GLContext(width, height)
+        context.make_current()
+    except Exception as exc:
+        raise RimbenchError(f"cannot create an off-screen OpenGL context "
+                            f"(MUJOCO_GL={rimbench.GL_BACKEND or 'unset'}): {exc}; "
+                            f"{INSTALL_HINT}") from None
+    return context
+
+
+def configure_fast_rendering(model: mujoco.MjModel) -> None:
+    """Software-rasteriser-friendly settings: no shadow map, no multisampling."""
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+
+
+class Renderer:
+    """Renders one model's cameras at a fixed size; reuse it, contexts are costly to create."""
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int = 20000):
+        self.model, self.width, self.height = model, width, height
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self._gl = _gl_context(width, height)
+        self._scene = mujoco.MjvScene(model, maxgeom=max_geom)
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        if _REVERSED_Z:
+            self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._option = mujoco.MjvOption()
+        self._option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = False
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._rgb = np.empty((height, width, 3), dtype=np.uint8)
+        self._zbuf = np.empty((height, width), dtype=np.float32)
+        extent = model.stat.extent
+        self._near = np.float32(model.vis.map.znear * extent)
+        self._far = np.float32(model.vis.map.zfar * extent)
+
+    def camera(self, camera: int | str | mujoco.MjvCamera) -> mujoco.MjvCamera:
+        if isinstance(camera, mujoco.MjvCamera):
+            return camera
+        camera_id = (camera if isinstance(camera, int) else
+                     mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera))
+        if camera_id < 0 or camera_id >= self.model.ncam:
+            raise RimbenchError(f"no camera {camera!r} in the model")
+        view = mujoco.MjvCamera()
+        view.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        view.fixedcamid = camera_id
+        return view
+
+    def linearize(self, zbuffer: np.ndarray) -> np.ndarray:
+        """Metric depth (m) from MuJoCo's depth buffer values."""
+        near, far = self._near, self._far
+        if _REVERSED_Z:  # 1 at near, 0 at far
+            return (near * far) / (zbuffer * (far - near) + near)
+        return near / (np.float32(1.0) - zbuffer * (np.float32(1.0) - near / far))
+
+    def render(self, data: mujoco.MjData, camera, *, depth: bool = True,
+               depth_range: tuple[float, float] | None = None,
+               noise: D435DepthNoise | None = None, rng: np.random.Generator | None = None,
+               segmentation: bool = False) -> Frame:
+        """RGB and (optionally) metric depth from one pass; segmentation costs a second pass."""
+        self._gl.make_current()
+        view = self.camera(camera)
+        mujoco.mjv_updateScene(self.model, data, self._option, None, view,
+                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(self._rgb, self._zbuf if depth else None, self._rect, self._context)
+        frame = Frame(rgb=self._rgb[::-1].copy())  # OpenGL rows run bottom-up
+        if depth:
+            metres = self.linearize(self._zbuf[::-1])
+            if noise is not None:
+                if rng is None:
+                    raise ValueError("a depth noise model needs an rng")
+                metres = noise.apply(metres, rng)
+            if depth_range is not None:
+                valid = metres > 0  # noise holes stay 0
+                np.clip(metres, depth_range[0], depth_range[1], out=metres, where=valid)
+            frame.depth = np.ascontiguousarray(metres, dtype=np.float32)
+        if segmentation:
+            frame.segmentation = self._segmentation()
+        return frame
+
+    def _segmentation(self) -> np.ndarray:
+        scene = self._scene
+        scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mujoco.mjr_render(self._rect, scene, self._context)
+            mujoco.mjr_readPixels(self._rgb, None, self._rect, self._context)
+        finally:
+            scene.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = False
+            scene.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = False
+        ids = (self._rgb[::-1, :, 0].astype(np.int32) + self._rgb[::-1, :, 1].astype(np.int32) * 256
+               + self._rgb[::-1, :, 2].astype(np.int32) * 65536)
+        # Segment id k+1 marks the k-th scene geom; 0 is background.
+        lookup = np.full(scene.ngeom + 1, -1, dtype=np.int32)
+        for k in range(scene.ngeom):
+            geom = scene.geoms[k]
+            if geom.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lookup[geom.segid + 1] = geom.objid
+        return lookup[np.clip(ids, 0, scene.ngeom)]
+
+    def close(self) -> None:
+        if self._gl is not None:
+            self._context.free()
+            self._gl.free()
+            self._gl = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
