@@ -73,7 +73,7 @@ def test_camera_height_through_the_mast(tmp_path):
     spec = CameraSpec(name="rover-cam", robot="rover", width=32, height=24, height_m=0.8)
     world = World(spec, embodiment=get_embodiment(rover_embodiment(tmp_path)))
     assert world.camera_pose()[0][2] == pytest.approx(0.8, abs=0.005)
-    with pytest.raises(RimbenchError, match=r"reachable range 0\.7.*0\.9.*mast_joint"):
+    with pytest.raises(RimbenchError, match=r"reachable range 0\.630\.\.0\.830 m at tilt 0 deg \(mast_joint 0\.\.0\.2 m\)"):
         World(spec.replace(height_m=1.2), embodiment=get_embodiment(rover_embodiment(tmp_path)))
 
 
