@@ -235,58 +235,62 @@ def _slab_projection(P: np.ndarray, edges: np.ndarray, z0: float, z1: float) -> 
     return pts if len(pts) else None
 
 
-def _convex_hull_2d(pts: np.ndarray) -> np.ndarray:
-    """Counter-clockwise hull vertices (Andrew's monotone chain, float64)."""
-    p = np.unique(np.round(pts, 12), axis=0)
-    if len(p) < 3:
-        return p
-
-    def half(seq: np.ndarray) -> list[np.ndarray]:
-        h: list[np.ndarray] = []
-        for q in seq:
-            while len(h) >= 2:
-                o, a = h[-2], h[-1]
-                if (a[0] - o[0]) * (q[1] - o[1]) - (a[1] - o[1]) * (q[0] - o[0]) <= 0:
-                    h.pop()
-                else:
-                    break
-            h.append(q)
-        return h
-
-    if len(p) > 64:  # cut the Python loop down to the extreme candidates first
+def _hull_2d(pts: np.ndarray) -> np.ndarray:
+    """Counter-clockwise convex hull vertices; degenerate sets give their extreme points."""
+    p = np.asarray(pts, dtype=float)
+    if len(p) >= 3:
         try:
-            p = p[ConvexHull(p).vertices]
-            p = p[np.lexsort((p[:, 1], p[:, 0]))]
+            return p[ConvexHull(p).vertices]  # scipy: 2D hull vertices are counter-clockwise
         except QhullError:
             pass
-    lower = half(p)
-    upper = half(p[::-1])
-    return np.array(lower[:-1] + upper[:-1])
+    # a point or collinear points: keep the two extremes along the main direction
+    c = p.mean(axis=0)
+    d = p - c
+    if len(p) == 1 or not np.any(d):
+        return p[:1]
+    u = np.linalg.svd(d, full_matrices=False)[2][0]
+    s = d @ u
+    return p[[int(s.argmin()), int(s.argmax())]]
 
 
 def _fill_convex(occ: np.ndarray, origin: tuple[float, float], res: float, pts2d: np.ndarray) -> None:
-    """Mark every cell whose square overlaps conv(pts2d) with positive area."""
+    """Mark every cell whose square overlaps conv(pts2d) with positive area.
+
+    Exactly: cells whose centre lies strictly inside conv(pts2d) (+) (cell square), filled by
+    scanlines through the cell centres.
+    """
     h = 0.5 * res
     sq = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
-    V = _convex_hull_2d((pts2d[:, None, :] + sq[None]).reshape(-1, 2))  # conv(P) (+) square
+    hv = _hull_2d(pts2d)
+    V = _hull_2d((hv[:, None, :] + sq[None]).reshape(-1, 2))  # full-dimensional now
     ny, nx = occ.shape
     ox, oy = origin
-    c0 = max(int(math.ceil((V[:, 0].min() - ox) / res - 0.5)), 0)
-    c1 = min(int(math.floor((V[:, 0].max() - ox) / res - 0.5)), nx - 1)
-    r0 = max(int(math.ceil((V[:, 1].min() - oy) / res - 0.5)), 0)
-    r1 = min(int(math.floor((V[:, 1].max() - oy) / res - 0.5)), ny - 1)
-    if c1 < c0 or r1 < r0:
+    ymin, ymax = V[:, 1].min(), V[:, 1].max()
+    r0 = max(int(math.floor((ymin + _EPS - oy) / res - 0.5)) + 1, 0)
+    r1 = min(int(math.ceil((ymax - _EPS - oy) / res - 0.5)) - 1, ny - 1)
+    if r1 < r0:
         return
-    xs = ox + (np.arange(c0, c1 + 1) + 0.5) * res
     ys = oy + (np.arange(r0, r1 + 1) + 0.5) * res
-    inside = np.ones((len(ys), len(xs)), dtype=bool)
-    E = np.roll(V, -1, axis=0) - V
-    L = np.hypot(E[:, 0], E[:, 1])
-    for (vx, vy), (ex, ey), le in zip(V, E, L):
-        if le <= 0:
-            continue
-        # cross(e, p - v) > eps * |e|: strictly left of a CCW edge, by more than eps metres
-        inside &= (ex * (ys[:, None] - vy) - ey * (xs[None, :] - vx)) > _EPS * le
+    A, B = V, np.roll(V, -1, axis=0)
+    dy = B[:, 1] - A[:, 1]
+    ok = np.abs(dy) > 1e-15
+    A, B, dy = A[ok], B[ok], dy[ok]
+    Y = ys[:, None]
+    t = (Y - A[:, 1]) / dy
+    m = (t >= 0) & (t <= 1)
+    X = A[:, 0] + t * (B[:, 0] - A[:, 0])
+    xl = np.where(m, X, np.inf).min(axis=1)
+    xr = np.where(m, X, -np.inf).max(axis=1)
+    good = np.isfinite(xl) & np.isfinite(xr)
+    c_lo = np.full(len(ys), nx, dtype=np.int64)
+    c_hi = np.full(len(ys), -1, dtype=np.int64)
+    c_lo[good] = np.floor((xl[good] + _EPS - ox) / res - 0.5).astype(np.int64) + 1
+    c_hi[good] = np.ceil((xr[good] - _EPS - ox) / res - 0.5).astype(np.int64) - 1
+    c0, c1 = max(int(c_lo.min()), 0), min(int(c_hi.max()), nx - 1)
+    if c1 < c0:
+        return
+    cols = np.arange(c0, c1 + 1)
+    inside = (cols[None, :] >= c_lo[:, None]) & (cols[None, :] <= c_hi[:, None])
     occ[r0 : r1 + 1, c0 : c1 + 1] |= inside
 
 
@@ -600,6 +604,58 @@ def _string_pull(nav: NavigationMesh, pts: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def _tighten(nav: NavigationMesh, pts: np.ndarray, passes: int = 6) -> np.ndarray:
+    """Pull a string-pulled polyline taut around rounded (inflated) corners.
+
+    Each corner vertex gets two helpers on its segments (so an arc can be followed by
+    several short chords), then every interior vertex slides toward the chord between its
+    neighbours as far as line of sight allows (bisection), a few passes; a last greedy pass
+    drops vertices that became collinear.
+    """
+    if len(pts) <= 2:
+        return pts
+    step = 4.0 * nav.grid.resolution
+    dense = [pts[0]]
+    for i in range(1, len(pts)):
+        a, b = pts[i - 1], pts[i]
+        L = float(np.linalg.norm(b - a))
+        u = (b - a) / L if L > 0 else np.zeros(2)
+        if i > 1 and L > 2 * step:  # helper after the corner at a
+            dense.append(a + u * min(step * 2, L / 3))
+        if i < len(pts) - 1 and L > 2 * step:  # helper before the corner at b
+            dense.append(b - u * min(step * 2, L / 3))
+        dense.append(b)
+    P = np.array(dense)
+    for _ in range(passes):
+        moved = 0.0
+        for i in range(1, len(P) - 1):
+            a, v, b = P[i - 1], P[i], P[i + 1]
+            ab = b - a
+            n2 = float(ab @ ab)
+            t = 0.0 if n2 == 0 else float(np.clip((v - a) @ ab / n2, 0.0, 1.0))
+            goal = a + t * ab  # nearest point of the chord
+            if np.linalg.norm(goal - v) < 1e-4:
+                continue
+            lo, hi = 0.0, 1.0
+            if segment_is_navigable(nav, a, goal) and segment_is_navigable(nav, goal, b):
+                lo = 1.0
+            else:
+                for _ in range(7):
+                    mid = 0.5 * (lo + hi)
+                    q = v + mid * (goal - v)
+                    if segment_is_navigable(nav, a, q) and segment_is_navigable(nav, q, b):
+                        lo = mid
+                    else:
+                        hi = mid
+            if lo > 0:
+                q = v + lo * (goal - v)
+                moved = max(moved, float(np.linalg.norm(q - v)))
+                P[i] = q
+        if moved < 0.002:
+            break
+    return _string_pull(nav, P)
+
+
 # ======================================================================================
 # Geodesic distances
 # ======================================================================================
@@ -635,7 +691,10 @@ def _field_fmm(nav: np.ndarray, origin, res, targets) -> np.ndarray:
     phi, near = _seed(nav.shape, origin, res, targets)
     r0 = _SEED_RADIUS_CELLS * res
     masked = np.ma.MaskedArray(phi, ~nav)
-    d = skfmm.distance(masked, dx=res, order=2)
+    try:
+        d = skfmm.distance(masked, dx=res, order=2)
+    except ValueError:  # no zero contour inside the mask (a region smaller than the seeds)
+        return _field_dijkstra(nav, origin, res, targets)
     D = np.ma.filled(d, np.inf).astype(float) + r0
     D[~nav] = np.inf
     return _apply_near(D, near, res)
@@ -739,22 +798,14 @@ class GeodesicField:
         d = np.linalg.norm(p[:, None, :] - self.targets[None, :, :], axis=-1)
         return d.min(axis=1)
 
-    @cached_property
-    def _nearest_finite(self) -> tuple[np.ndarray, np.ndarray] | None:
-        fin = np.isfinite(self.distance)
-        if not fin.any():
-            return None
-        _, idx = ndimage.distance_transform_edt(~fin, return_indices=True)
-        return idx[0], idx[1]
-
     def distance_at(self, xy: Any) -> float | np.ndarray:
         """Geodesic distance from the exact point(s), metres (inf when unreachable).
 
         Read from the point's cell with a first-order correction along the field's
         gradient (exact on straight corridors), never below the Euclidean distance to the
         nearest target; the exact Euclidean distance right next to a target. A point in an
-        inflated (non-navigable) cell reads the nearest reachable cell plus the offset to
-        it; a point in a navigable but unreachable cell gets inf.
+        inflated (non-navigable) cell reads its nearest navigable cell plus the offset to
+        it; a point whose (nearest) navigable cell is unreachable gets inf.
         """
         p = np.asarray(xy, dtype=float)
         scalar = p.ndim == 1
@@ -790,10 +841,11 @@ class GeodesicField:
                 gk[onlym] = (d0[own][onlym] - fm[onlym]) / g.resolution
                 grad[:, k] = gk
             out[own] = d0[own] + (grad * off).sum(axis=1)
-        # points in inflated cells (or outside the grid): nearest reachable cell + offset
+        # points in inflated cells (or outside the grid) belong to the region of their
+        # nearest navigable cell: its distance plus the offset (inf if it is unreachable)
         other = ~own & ~(inb & self.nav.navigable[r, c])
-        if other.any() and self._nearest_finite is not None:
-            ir, ic = self._nearest_finite
+        if other.any():
+            ir, ic = self.nav._nearest_navigable
             rr, cc = ir[r[other], c[other]], ic[r[other], c[other]]
             ctr = g.cell_to_world((rr, cc))
             out[other] = D[rr, cc] + np.linalg.norm(p[other] - ctr, axis=1)
@@ -848,6 +900,12 @@ class GeodesicField:
         end_ctr = g.cell_to_world((r, c))
         ti = int(np.argmin(np.linalg.norm(self.targets - end_ctr, axis=1)))
         target = self.targets[ti]
+        # finish in the target's own cell so the last segment stays in navigable cells
+        tr, tc = (int(v) for v in g.world_to_cell(target))
+        dr, dc = tr - r, tc - c
+        if (dr, dc) != (0, 0) and max(abs(dr), abs(dc)) == 1 and navm[tr, tc]:
+            if not (dr and dc) or (navm[r, tc] and navm[tr, c]):
+                cells.append((tr, tc))
         pts = [first]
         if len(cells) > 1:
             pts.extend(g.cell_to_world(np.array(cells[1:])))
@@ -858,7 +916,7 @@ class GeodesicField:
         pts = pts[keep]
         if len(pts) == 1:
             return np.array([first, target])
-        return _string_pull(nav, pts)
+        return _tighten(nav, _string_pull(nav, pts))
 
 
 def geodesic_distance(nav: NavigationMesh, a_xy: Any, b_xy: Any) -> float:
@@ -928,8 +986,8 @@ def draw_topdown(
         for poly, _label, rgb in rooms:
             cv2.fillPoly(overlay, [px(poly)], tuple(int(v) for v in rgb))
         tint = cv2.addWeighted(overlay, 0.35, img, 0.65, 0)
-        occ_px = np.repeat(np.repeat(g.occupied[::-1], p, axis=0), p, axis=1)
-        img[~occ_px] = tint[~occ_px]
+        nav_px = np.repeat(np.repeat(nav.navigable[::-1], p, axis=0), p, axis=1)
+        img[nav_px] = tint[nav_px]  # tint the navigable floor; walls and margins stay as they are
         for poly, _label, rgb in rooms:
             cv2.polylines(img, [px(poly)], True, tuple(int(v * 0.6) for v in rgb), 1, cv2.LINE_AA)
     if trajectories:
