@@ -6,7 +6,11 @@ CoACD. Decompositions are slow (seconds per part) and deterministic given the me
 parameters, so they are cached by content:
 
     key = sha256(format tag, vertices as little-endian float64, faces as int64,
-                 the DecompositionParams fields, the installed coacd version)
+                 the DecompositionParams fields)
+
+The coacd version is left out on purpose: any version's pieces are a valid decomposition of
+the same mesh, and keeping the shipped pieces when coacd is upgraded keeps scenes
+byte-identical (their content hash is what episode sets record).
 
 Lookup order: the shipped folder ``scenes/assets/coacd`` (``data_path``), then the user
 cache ``cache_dir() / "coacd"``. Misses are computed and written to the user cache as
@@ -49,15 +53,6 @@ class DecompositionParams:
     seed: int = 0
 
 
-def coacd_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("coacd")
-    except Exception:  # pragma: no cover - metadata missing in odd installs
-        return "unknown"
-
-
 def cache_key(mesh: trimesh.Trimesh, params: DecompositionParams = DecompositionParams()) -> str:
     h = hashlib.sha256()
     h.update(_FORMAT_TAG)
@@ -68,7 +63,6 @@ def cache_key(mesh: trimesh.Trimesh, params: DecompositionParams = Decomposition
     h.update(np.array(f.shape, dtype="<i8").tobytes())
     h.update(f.tobytes())
     h.update(json.dumps(asdict(params), sort_keys=True).encode())
-    h.update(coacd_version().encode())
     return h.hexdigest()
 
 
@@ -246,7 +240,10 @@ def build_shipped_decompositions(
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     folder = argv[0] if argv else None
-    summary = build_shipped_decompositions(folder, verbose=True)
+    # run through the imported module (not __main__) so the asset builders see the build target
+    from rimbench.scenes import convex as module
+
+    summary = module.build_shipped_decompositions(folder, verbose=True)
     print(
         f"{summary['files']} decompositions, {summary['bytes'] / 1024:.1f} KiB in {summary['folder']} "
         f"({summary['seconds']:.1f} s, {summary['removed']} stale removed)"

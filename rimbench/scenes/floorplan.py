@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Iterable
 
 import numpy as np
 
@@ -488,7 +487,8 @@ def _mask_polygon(mask: np.ndarray, ox: float, oy: float, c: float):
 
 def _corner_count(mask: np.ndarray) -> tuple[int, bool]:
     """(number of outline corners, has a diagonal pinch) of a boolean cell mask."""
-    m = np.pad(mask, 1).astype(np.int8)
+    m = np.zeros((mask.shape[0] + 2, mask.shape[1] + 2), np.int8)
+    m[1:-1, 1:-1] = mask
     a, b, cc, d = m[:-1, :-1], m[1:, :-1], m[:-1, 1:], m[1:, 1:]
     s = a + b + cc + d
     corners = int(np.count_nonzero((s == 1) | (s == 3)))
@@ -503,12 +503,15 @@ def _thin_cells(mask: np.ndarray, k: int) -> bool:
     nx, ny = mask.shape
     if nx < k or ny < k:
         return bool(mask.any())
-    cs = np.pad(mask.astype(np.int32), ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+    cs = np.zeros((nx + 1, ny + 1), np.int32)
+    cs[1:, 1:] = mask
+    cs = cs.cumsum(0).cumsum(1)
     win = cs[k:, k:] - cs[:-k, k:] - cs[k:, :-k] + cs[:-k, :-k]  # window starting at (i, j)
     full = (win == k * k).astype(np.int32)
     # dilate: cell (i,j) covered if any full window starts in [i-k+1, i] x [j-k+1, j]
-    fp = np.pad(full, ((k - 1, k - 1), (k - 1, k - 1)))
-    cs2 = np.pad(fp, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+    cs2 = np.zeros((full.shape[0] + 2 * k - 1, full.shape[1] + 2 * k - 1), np.int32)
+    cs2[k:k + full.shape[0], k:k + full.shape[1]] = full
+    cs2 = cs2.cumsum(0).cumsum(1)
     cov = cs2[k:, k:] - cs2[:-k, k:] - cs2[k:, :-k] + cs2[:-k, :-k]
     cov = cov[: nx, : ny] > 0
     return bool(np.any(mask & ~cov))
@@ -639,6 +642,7 @@ def _validate(cfg: FloorPlanConfig) -> tuple[list, dict, int]:
 # growth on the grid
 
 FREE = -2
+_MAX_ROOM_ASPECT = 3.0  # bounding-box aspect ratio limit for rooms other than the corridor
 VOID = -1
 _DIRS = ((1, 0), (-1, 0), (0, 1), (0, -1))
 
@@ -684,7 +688,7 @@ def _attempt(rng, types, ranges, k, cfg: FloorPlanConfig):
     targets = np.array([0.0 if t == _C else rng.uniform(*ranges[t]) for t in types])
     S = float(targets.sum())
     # footprint
-    aspect = rng.uniform(1.0, min(2.4, 1.25 + 0.15 * n))
+    aspect = rng.uniform(1.0, min(2.7, 1.2 + 0.2 * n))
     notch = n >= 3 and rng.random() < cfg.notch_prob
     nf = (rng.uniform(0.25, 0.45), rng.uniform(0.25, 0.45)) if notch else (0.0, 0.0)
     area = S / (1.0 - nf[0] * nf[1])
@@ -852,18 +856,20 @@ def _attempt(rng, types, ranges, k, cfg: FloorPlanConfig):
     progress = True
     while progress and np.any(grid == FREE):
         progress = False
-        ratio = sorted(growers, key=lambda i: (cells_grid(grid, i) / tcells[i], i))
+        ratio = sorted(growers, key=lambda i: (_cells_of(grid, i) / tcells[i], i))
         for i in ratio:
-            if _grow_generic(grid, i, rng):
+            if _grow_generic(grid, i, rng, k):
                 progress = True
                 break
     # pockets: absorb whole into a neighbour keeping its shape, else void if on the outside
     if np.any(grid == FREE):
-        _absorb_pockets(grid, growers, rng)
+        _absorb_pockets(grid, growers, rng, k)
+    if swap:  # the long axis (and the corridor) along y instead of x
+        grid = np.ascontiguousarray(grid.T)
     return grid, targets
 
 
-def cells_grid(grid, i):
+def _cells_of(grid, i):
     return int(np.count_nonzero(grid == i))
 
 
@@ -872,7 +878,7 @@ def _shape_ok(mask):
     return (corners in (4, 6)) and not pinch
 
 
-def _grow_generic(grid, i, rng) -> bool:
+def _grow_generic(grid, i, rng, k) -> bool:
     """Grow room i by one free run of cells on one of its faces, keeping rect/L shape."""
     mask = grid == i
     xs, ys = np.nonzero(mask)
@@ -905,7 +911,8 @@ def _grow_generic(grid, i, rng) -> bool:
         else:
             trial[a:b, ln] = True
             bx0, bx1, by0, by1 = x0, x1, min(y0, ln), max(y1, ln + 1)
-        if _shape_ok(trial[bx0:bx1, by0:by1]):
+        sub = trial[bx0:bx1, by0:by1]
+        if _shape_ok(sub) and not _thin_cells(sub, k):
             grid[trial & ~mask] = i
             return True
     return False
@@ -918,7 +925,7 @@ def _label_components(mask):
     return lab, n
 
 
-def _absorb_pockets(grid, growers, rng):
+def _absorb_pockets(grid, growers, rng, k):
     lab, n = _label_components(grid == FREE)
     for comp in range(1, n + 1):
         cm = lab == comp
@@ -929,18 +936,26 @@ def _absorb_pockets(grid, growers, rng):
         dil[:, :-1] |= cm[:, 1:]
         nbrs = sorted({int(v) for v in np.unique(grid[dil & ~cm])})
         done = False
-        for i in [v for v in nbrs if v in growers]:
+        for i in [v for v in nbrs if v >= 0]:
             trial = (grid == i) | cm
             xs, ys = np.nonzero(trial)
-            if _shape_ok(trial[xs.min():xs.max() + 1, ys.min():ys.max() + 1]):
+            sub = trial[xs.min():xs.max() + 1, ys.min():ys.max() + 1]
+            if i in growers:
+                ok = _shape_ok(sub) and not _thin_cells(sub, k)
+            else:  # the corridor may only lengthen, staying a straight strip
+                ok = bool(sub.all()) and min(sub.shape) == min(np.count_nonzero(grid == i, axis=a).max()
+                                                                for a in (0, 1))
+            if ok:
                 grid[cm] = i
                 done = True
                 break
         if not done:
-            if VOID in nbrs:
+            xs, ys = np.nonzero(cm)
+            sub = cm[xs.min():xs.max() + 1, ys.min():ys.max() + 1]
+            if VOID in nbrs and not _thin_cells(sub, k):
                 grid[cm] = VOID
             else:
-                raise _Fail("enclosed pocket")
+                raise _Fail("unfillable pocket")
 
 
 def _check_grid(grid, types, k, cw, c):
@@ -957,6 +972,8 @@ def _check_grid(grid, types, k, cw, c):
             raise _Fail("shape")
         if _thin_cells(sub, cw if types[i] == _C else k):
             raise _Fail("thin")
+        if types[i] != _C and max(sub.shape) > _MAX_ROOM_ASPECT * min(sub.shape):
+            raise _Fail("elongated")
         a = mask.sum() * c * c
         lo, hi = AREA_LIMITS[types[i]]
         if not (lo <= a <= hi):
@@ -1126,7 +1143,7 @@ def _face_runs(grid, c):
     regions = sorted(int(v) for v in np.unique(grid))
     for r in regions:
         m = grid == r
-        for d, (dx, dy) in enumerate(_DIRS):
+        for dx, dy in _DIRS:
             sh = np.roll(grid, (-dx, -dy), axis=(0, 1))  # sh[i, j] = grid[i + dx, j + dy]
             nb = sh == r
             face = m & ~nb
@@ -1224,63 +1241,98 @@ def _build_walls(face_runs, openings, rooms_mat, H, t):
     return walls
 
 
-def _place_leaves(rng, openings, face_runs, t, door_height):
+_LEAF_PASSAGE = 0.8  # free depth kept beyond a 90-degree leaf (TIAGo is 0.54 m wide)
+
+
+def _place_leaves(rng, openings, grid, face_runs, walls, c, t, door_height, clearance):
+    """Give every door a leaf: swung fully open flat against the wall beside the gap where
+    there is room, else opened 90 degrees at a jamb.  A leaf never overlaps a wall box, any
+    opening's clearance zone (gap width x ``clearance`` each side) or another leaf, and lies
+    inside its room.  Raises _Fail if a door has no valid leaf."""
     h = t / 2
     th = 0.04
     z0, z1 = 0.02, door_height - 0.02
-    taken: dict = {}  # (room, axis, coord, normal) -> list of (lo, hi)
+    boxes = [_wall_rect(w) for w in walls if w.center[2] - w.half_size[2] < door_height]
+    zones = []
+    for o in openings:
+        for lo_, hi_ in ((o["coord"] - h - clearance, o["coord"] - h), (o["coord"] + h, o["coord"] + h + clearance)):
+            zones.append(_oriented(o["axis"], o["lo"], lo_, o["hi"], hi_))
+    leaves = []
+
+    def room_of(x, y):
+        i = int(math.floor(x / c)) + 1
+        j = int(math.floor(y / c)) + 1
+        if 0 <= i < grid.shape[0] and 0 <= j < grid.shape[1]:
+            return int(grid[i, j])
+        return VOID
+
     for o in openings:
         o["leaf"] = None
-    all_gaps = {}
-    for o in openings:
-        all_gaps.setdefault((o["axis"], round(o["coord"], 6)), []).append((o["lo"], o["hi"]))
-    for o in openings:
         if o["kind"] != "door":
             continue
         a, b = o["rooms"]
+        w = o["width"]
         options = [(room, hinge) for room in (a, b) for hinge in (-1, 1)]
         perm = rng.permutation(len(options))
         options = [options[p] for p in perm]
-        w = o["width"]
+        cands = []
+        for style in ("flat", "swing"):
+            for room, hinge in options:
+                normal = o["side_a"] if room == a else -o["side_a"]
+                if style == "flat":
+                    # it must lie against this room's wall face, not past the wall's end
+                    fr = next((f for f in face_runs if f["region"] == room and f["axis"] == o["axis"]
+                               and abs(f["coord"] - o["coord"]) < 1e-6 and f["s"] <= o["lo"] + 1e-9
+                               and f["e"] >= o["hi"] - 1e-9), None)
+                    if fr is None:
+                        continue
+                    lo, hi = (o["hi"] + 0.01, o["hi"] + 0.01 + w) if hinge > 0 else (o["lo"] - 0.01 - w, o["lo"] - 0.01)
+                    n0, n1 = h + 0.005, h + 0.005 + th
+                    if lo < fr["s"] + h + 0.01 or hi > fr["e"] - h - 0.01:
+                        continue
+                else:
+                    lo, hi = (o["hi"] + 0.005, o["hi"] + 0.005 + th) if hinge > 0 else (o["lo"] - 0.005 - th, o["lo"] - 0.005)
+                    n0, n1 = h + 0.01, h + 0.01 + w
+                a0, a1 = sorted((o["coord"] + normal * n0, o["coord"] + normal * n1))
+                # a swung leaf must leave a robot-wide passage beyond its edge
+                n2 = n1 + (_LEAF_PASSAGE if style == "swing" else 0.0)
+                b0, b1 = sorted((o["coord"] + normal * n0, o["coord"] + normal * n2))
+                cands.append((room, _oriented(o["axis"], lo, a0, hi, a1), _oriented(o["axis"], lo, b0, hi, b1)))
         placed = None
-        for room, hinge in options:
-            normal = o["side_a"] if room == a else -o["side_a"]  # room on low (-1) or high side
-            # face run of `room` on this line containing the gap
-            fr = None
-            for f in face_runs:
-                if (f["region"] == room and f["axis"] == o["axis"] and abs(f["coord"] - o["coord"]) < 1e-6
-                        and f["s"] <= o["lo"] + 1e-9 and f["e"] >= o["hi"] - 1e-9):
-                    fr = f
-                    break
-            if fr is None:
+        for room, rect, reach in cands:
+            corners = ((reach[0] + 1e-3, reach[1] + 1e-3), (reach[2] - 1e-3, reach[1] + 1e-3),
+                       (reach[0] + 1e-3, reach[3] - 1e-3), (reach[2] - 1e-3, reach[3] - 1e-3))
+            if any(room_of(x, y) != room for x, y in corners):
                 continue
-            s_lim = fr["s"] + h + 0.01
-            e_lim = fr["e"] - h - 0.01
-            lo, hi = (o["hi"], o["hi"] + w) if hinge > 0 else (o["lo"] - w, o["lo"])
-            if lo < s_lim or hi > e_lim:
+            if any(_rects_overlap(reach, q) for q in boxes) or any(_rects_overlap(rect, q) for q in zones):
                 continue
-            key = (room, o["axis"], round(o["coord"], 6), normal)
-            clash = any(lo < g1 + 0.02 and hi > g0 - 0.02 for g0, g1 in all_gaps[(o["axis"], round(o["coord"], 6))]
-                        if not (abs(g0 - o["lo"]) < 1e-9 and abs(g1 - o["hi"]) < 1e-9))
-            clash |= any(lo < g1 + 0.02 and hi > g0 - 0.02 for g0, g1 in taken.get(key, []))
-            if clash:
+            if any(_rects_overlap(reach, q, -0.02) for q in leaves):
                 continue
-            taken.setdefault(key, []).append((lo, hi))
-            across = o["coord"] + normal * (h + 0.005 + th / 2)
-            placed = (room, (lo + hi) / 2, across, (hi - lo) / 2, th / 2)
+            placed = (room, rect)
             break
         if placed is None:
-            room, hinge = options[0]
-            normal = o["side_a"] if room == a else -o["side_a"]
-            along = o["hi"] + th / 2 if hinge > 0 else o["lo"] - th / 2
-            across = o["coord"] + normal * (h + w / 2)
-            placed = (room, along, across, th / 2, w / 2)
-        room, along, across, half_al, half_ac = placed
+            raise _Fail("no room for a door leaf")
+        room, rect = placed
+        leaves.append(rect)
         zc, zh = (z0 + z1) / 2, (z1 - z0) / 2
-        if o["axis"] == "x":
-            o["leaf"] = ((_r(along), _r(across), _r(zc)), (_r(half_al), _r(half_ac), _r(zh)), room)
-        else:
-            o["leaf"] = ((_r(across), _r(along), _r(zc)), (_r(half_ac), _r(half_al), _r(zh)), room)
+        o["leaf"] = ((_r((rect[0] + rect[2]) / 2), _r((rect[1] + rect[3]) / 2), _r(zc)),
+                     (_r((rect[2] - rect[0]) / 2), _r((rect[3] - rect[1]) / 2), _r(zh)), room)
+
+
+def _oriented(axis, along0, across0, along1, across1):
+    """(xmin, ymin, xmax, ymax) of a rectangle given along/across the wall."""
+    if axis == "x":
+        return (along0, across0, along1, across1)
+    return (across0, along0, across1, along1)
+
+
+def _wall_rect(w):
+    return (w.center[0] - w.half_size[0], w.center[1] - w.half_size[1],
+            w.center[0] + w.half_size[0], w.center[1] + w.half_size[1])
+
+
+def _rects_overlap(p, q, tol=1e-6):
+    return p[0] < q[2] - tol and q[0] < p[2] - tol and p[1] < q[3] - tol and q[1] < p[3] - tol
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1309,27 +1361,26 @@ def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -
             _check_grid(grid, types, k, cw, c)
             runs = _shared_runs(grid, c)
             openings = _choose_openings(rng, types, runs, cfg)
+            H = round(float(rng.uniform(*cfg.wall_height_range)), 2)
+            rooms = []
+            for i, t in enumerate(types):
+                fm = FLOOR_CHOICES[t][int(rng.integers(len(FLOOR_CHOICES[t])))]
+                wm = WALL_CHOICES[t][int(rng.integers(len(WALL_CHOICES[t])))]
+                poly = _mask_polygon((grid == i)[1:-1, 1:-1], 0.0, 0.0, c)
+                rooms.append(Room(i, t, poly, fm, wm))
+            for o in openings:
+                o["door_height"] = cfg.door_height
+            face_runs = _face_runs(grid, c)
+            walls = _build_walls(face_runs, openings, [r.wall_material for r in rooms], H, cfg.wall_thickness)
+            _place_leaves(rng, openings, grid, face_runs, walls, c, cfg.wall_thickness, cfg.door_height, cfg.door_clearance)
         except _Fail:
             continue
-        result = (grid, openings)
+        result = (grid, openings, rooms, walls, H)
         break
     if result is None:
         raise RimbenchError(f"generate_floorplan seed={seed}: no valid floor plan after "
                             f"max_attempts={cfg.max_attempts} tries; loosen the config")
-    grid, openings = result
-    n = len(types)
-    H = round(float(rng.uniform(*cfg.wall_height_range)), 2)
-    rooms = []
-    for i, t in enumerate(types):
-        fm = FLOOR_CHOICES[t][int(rng.integers(len(FLOOR_CHOICES[t])))]
-        wm = WALL_CHOICES[t][int(rng.integers(len(WALL_CHOICES[t])))]
-        poly = _mask_polygon((grid == i)[1:-1, 1:-1], 0.0, 0.0, c)
-        rooms.append(Room(i, t, poly, fm, wm))
-    for o in openings:
-        o["door_height"] = cfg.door_height
-    face_runs = _face_runs(grid, c)
-    _place_leaves(rng, openings, face_runs, cfg.wall_thickness, cfg.door_height)
-    walls = _build_walls(face_runs, openings, [r.wall_material for r in rooms], H, cfg.wall_thickness)
+    grid, openings, rooms, walls, H = result
     ops = []
     for o in openings:
         ca = o["center_along"]
