@@ -27,10 +27,8 @@ from dataclasses import dataclass
 
 from rimbench.errors import RimbenchError
 from rimbench.scenes.categories import MP3D_CATEGORIES
+from rimbench.scenes.floorplan import ROOM_TYPES
 
-ROOM_TYPES: tuple[str, ...] = (
-    "living_room", "kitchen", "dining_room", "bedroom", "bathroom", "office", "gym", "corridor",
-)
 ANCHORS: tuple[str, ...] = ("corner", "wall", "middle", "on_wall", "on_top")
 
 

@@ -147,7 +147,7 @@ class World:
         lo, hi = self.tilt_range_deg()
         if not lo - 1e-6 <= tilt_deg <= hi + 1e-6:
             raise RimbenchError(f"camera tilt {tilt_deg:g} deg is outside {self.embodiment.name}'s "
-                                f"reachable range {lo:g}..{hi:g} deg "
+                                f"reachable range {lo:.4g}..{hi:.4g} deg "
                                 f"({self.embodiment.tilt_joint or 'fixed mount'})")
         if self.embodiment.tilt_joint:
             self.set_joint(self.embodiment.tilt_joint, math.radians(tilt_deg))
