@@ -25,7 +25,9 @@ def empty_room(size: float = 8.0, wall_height: float = 2.7, wall_thickness: floa
                                  ("wall_w", (-half - t, 0, wall_height / 2), (t, half, wall_height / 2))):
         root.worldbody.add("geom", name=name, type="box", pos=pos, size=half_size, material="wall",
                            **common)
-    root.worldbody.add("light", name="ceiling", pos=[0, 0, wall_height - 0.1], dir=[0, 0, -1],
+    root.worldbody.add("geom", name="ceiling", type="box", pos=(0, 0, wall_height + t),
+                       size=(half + 2 * t, half + 2 * t, t), material="wall", **common)
+    root.worldbody.add("light", name="ceiling_light", pos=[0, 0, wall_height - 0.1], dir=[0, 0, -1],
                        directional=False, diffuse=[0.7, 0.7, 0.7], castshadow=False,
                        attenuation=[1, 0, 0])
     return root

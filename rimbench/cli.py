@@ -1,0 +1,119 @@
+"""The rimbench command line: thin wrappers that parse options and call one library function."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+
+import click
+
+from rimbench.errors import RimbenchError
+
+
+def camera_options(function):
+    """--camera PRESET plus an override for every CameraSpec field."""
+    options = [
+        click.option("--camera", "camera_preset", default=None,
+                     help="camera preset (see `rimbench camera list`)"),
+        click.option("--width", type=int, help="image width (px)"),
+        click.option("--height", "image_height", type=int, help="image height (px)"),
+        click.option("--hfov", type=float, help="horizontal field of view (deg)"),
+        click.option("--vfov", type=float, help="vertical field of view (deg)"),
+        click.option("--camera-height", type=float, help="optical centre above the floor (m)"),
+        click.option("--tilt", type=float, help="pitch from the horizon (deg, negative = down)"),
+        click.option("--mount", help="mount link of the camera"),
+        click.option("--depth-min", type=float, help="near end of the depth range (m)"),
+        click.option("--depth-max", type=float, help="far end of the depth range (m)"),
+        click.option("--depth-noise", type=click.Choice(["none", "d435"]), help="depth noise model"),
+    ]
+    for option in reversed(options):
+        function = option(function)
+    return function
+
+
+def camera_from_options(default_preset: str, camera_preset=None, width=None, image_height=None,
+                        hfov=None, vfov=None, camera_height=None, tilt=None, mount=None,
+                        depth_min=None, depth_max=None, depth_noise=None):
+    from rimbench.sim.camera import camera_preset as get_preset
+
+    spec = get_preset(camera_preset or default_preset)
+    depth_range = None
+    if depth_min is not None or depth_max is not None:
+        depth_range = (depth_min if depth_min is not None else spec.depth_range[0],
+                       depth_max if depth_max is not None else spec.depth_range[1])
+    return spec.replace(width=width, height=image_height, hfov_deg=hfov, vfov_deg=vfov,
+                        height_m=camera_height, tilt_deg=tilt, mount=mount,
+                        depth_range=depth_range, noise=depth_noise)
+
+
+def user_errors(function):
+    """Print a RimbenchError as one line and exit 2, without a traceback."""
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except RimbenchError as exc:
+            click.echo(f"rimbench: error: {exc}", err=True)
+            sys.exit(2)
+    return wrapper
+
+
+@click.group()
+@click.version_option(package_name="rimbench")
+def main():
+    """rimbench: object-goal navigation benchmark on MuJoCo (TIAGo++, RIM and baselines)."""
+
+
+@main.group()
+def robot():
+    """Robot descriptions shipped with rimbench."""
+
+
+@robot.command("list")
+@user_errors
+def robot_list():
+    """List the shipped embodiments."""
+    from rimbench.robots.embodiment import embodiment_names, get_embodiment
+
+    for name in embodiment_names():
+        embodiment = get_embodiment(name)
+        click.echo(f"{name:15s} radius {embodiment.radius:.2f} m  {embodiment.description}")
+
+
+@robot.command("show")
+@click.argument("name")
+@camera_options
+@click.option("--out", type=click.Path(dir_okay=False), default="view.png", show_default=True,
+              help="PNG with the camera's RGB, its depth and a third-person view")
+@user_errors
+def robot_show(name, out, **camera):
+    """Render what robot NAME's camera sees and the robot itself, in an empty room."""
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.sim.views import robot_view_sheet
+
+    embodiment = get_embodiment(name)
+    default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
+    spec = camera_from_options(default, **camera)
+    summary = robot_view_sheet(embodiment, spec, Path(out))
+    click.echo(summary)
+
+
+@main.group()
+def camera():
+    """Camera presets."""
+
+
+@camera.command("list")
+def camera_list():
+    """List the camera presets."""
+    from rimbench.sim.camera import CAMERA_PRESETS
+
+    for name, spec in CAMERA_PRESETS.items():
+        height = f"{spec.height_m:.2f} m" if spec.height_m is not None else "mount"
+        click.echo(f"{name:18s} {spec.robot:14s} {spec.width}x{spec.height} "
+                   f"{spec.hfov_deg:g}x{spec.vfov:.0f} deg  height {height}  tilt {spec.tilt_deg:g}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
