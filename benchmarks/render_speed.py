@@ -13,6 +13,7 @@ import argparse
 import time
 
 import rimbench  # noqa: F401  (GL backend first)
+import rimbench.sim.render
 import mujoco
 import numpy as np
 
@@ -65,7 +66,10 @@ def measure(preset: str, width: int, height: int, frames: int, scene=None) -> di
     results = {"raw": 0.0, "rimbench": 0.0, "mujoco.Renderer": 0.0}
     for _ in range(3):
         for name, fn in (("raw", raw), ("rimbench", ours), ("mujoco.Renderer", two_pass)):
-            renderer._gl.make_current() if name != "mujoco.Renderer" else None
+            if name == "mujoco.Renderer":
+                rimbench.sim.render._current = None  # its context becomes current
+            else:
+                renderer.make_current()
             results[name] = max(results[name], _rate(fn, frames))
     high_level.close()
     renderer.close()

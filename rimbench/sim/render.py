@@ -21,6 +21,9 @@ from rimbench.sim.noise import D435DepthNoise
 # MuJoCo >= 3.3 can store reversed-Z depth (1 at the near plane, 0 at the far plane),
 # which keeps float precision at long range.
 _REVERSED_Z = hasattr(mujoco, "mjtDepthMap")
+# The renderer whose GL context is current; making a context current costs about as much as
+# rendering a small frame on llvmpipe, so it is only done when switching renderers.
+_current: "Renderer | None" = None
 
 
 @dataclass
@@ -54,7 +57,9 @@ class Renderer:
         self.model, self.width, self.height = model, width, height
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        global _current
         self._gl = _gl_context(width, height)
+        _current = self
         self._scene = mujoco.MjvScene(model, maxgeom=max_geom)
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         if _REVERSED_Z:
@@ -69,6 +74,12 @@ class Renderer:
         self._near = np.float32(model.vis.map.znear * extent)
         self._far = np.float32(model.vis.map.zfar * extent)
 
+    def make_current(self) -> None:
+        global _current
+        if _current is not self:
+            self._gl.make_current()
+            _current = self
+
     def camera(self, camera: int | str | mujoco.MjvCamera) -> mujoco.MjvCamera:
         if isinstance(camera, mujoco.MjvCamera):
             return camera
@@ -81,19 +92,26 @@ class Renderer:
         view.fixedcamid = camera_id
         return view
 
-    def linearize(self, zbuffer: np.ndarray) -> np.ndarray:
-        """Metric depth (m) from MuJoCo's depth buffer values."""
+    def linearize(self, zbuffer: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Metric depth (m) from MuJoCo's depth buffer values (in place into `out` if given)."""
         near, far = self._near, self._far
-        if _REVERSED_Z:  # 1 at near, 0 at far
-            return (near * far) / (zbuffer * (far - near) + near)
-        return near / (np.float32(1.0) - zbuffer * (np.float32(1.0) - near / far))
+        out = np.empty(zbuffer.shape, np.float32) if out is None else out
+        if _REVERSED_Z:  # 1 at near, 0 at far: depth = near*far / (z*(far-near) + near)
+            np.multiply(zbuffer, far - near, out=out)
+            out += near
+            np.divide(near * far, out, out=out)
+        else:  # 0 at near, 1 at far
+            np.multiply(zbuffer, np.float32(1.0) - near / far, out=out)
+            np.subtract(np.float32(1.0), out, out=out)
+            np.divide(near, out, out=out)
+        return out
 
     def render(self, data: mujoco.MjData, camera, *, depth: bool = True,
                depth_range: tuple[float, float] | None = None,
                noise: D435DepthNoise | None = None, rng: np.random.Generator | None = None,
                segmentation: bool = False) -> Frame:
         """RGB and (optionally) metric depth from one pass; segmentation costs a second pass."""
-        self._gl.make_current()
+        self.make_current()
         view = self.camera(camera)
         mujoco.mjv_updateScene(self.model, data, self._option, None, view,
                                mujoco.mjtCatBit.mjCAT_ALL, self._scene)
@@ -106,10 +124,11 @@ class Renderer:
                 if rng is None:
                     raise ValueError("a depth noise model needs an rng")
                 metres = noise.apply(metres, rng)
-            if depth_range is not None:
-                valid = metres > 0  # noise holes stay 0
-                np.clip(metres, depth_range[0], depth_range[1], out=metres, where=valid)
-            frame.depth = np.ascontiguousarray(metres, dtype=np.float32)
+                if depth_range is not None:  # holes (0) stay holes
+                    np.clip(metres, depth_range[0], depth_range[1], out=metres, where=metres > 0)
+            elif depth_range is not None:
+                np.clip(metres, depth_range[0], depth_range[1], out=metres)
+            frame.depth = metres
         if segmentation:
             frame.segmentation = self._segmentation()
         return frame
@@ -135,6 +154,9 @@ class Renderer:
         return lookup[np.clip(ids, 0, scene.ngeom)]
 
     def close(self) -> None:
+        global _current
+        if _current is self:
+            _current = None
         if self._gl is not None:
             self._context.free()
             self._gl.free()
