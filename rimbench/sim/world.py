@@ -117,11 +117,20 @@ class World:
         mujoco.mj_kinematics(self.model, self.data)
 
     def robot_in_collision(self) -> bool:
-        """True if any robot geom touches the world (after mj_forward of the current pose)."""
+        """True if the robot penetrates anything in the world other than the floor it stands on.
+
+        Wheels and casters resting on the floor are support, not collision: contacts near
+        floor level with a vertical normal are ignored.
+        """
         mujoco.mj_forward(self.model, self.data)
-        contacts = self.data.contact[: self.data.ncon]
         robot = self.model.geom_contype == ROBOT_CONTYPE
-        return any(robot[c.geom1] != robot[c.geom2] and c.dist < 0 for c in contacts)
+        for contact in self.data.contact[: self.data.ncon]:
+            if robot[contact.geom1] == robot[contact.geom2] or contact.dist >= 0:
+                continue
+            if contact.pos[2] < 0.02 and abs(contact.frame[2]) > 0.9:
+                continue
+            return True
+        return False
 
     # -- camera --------------------------------------------------------------------------
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
