@@ -100,6 +100,56 @@ def robot_show(name, out, **camera):
 
 
 @main.group()
+def scenes():
+    """Procedural houses and imported scenes."""
+
+
+@scenes.command("generate")
+@click.option("--split", default="val", show_default=True, help="scene split (scenes/splits.toml)")
+@user_errors
+def scenes_generate(split):
+    """Build and cache every house of a split; print per-category object counts."""
+    from tqdm import tqdm
+
+    from rimbench.scenes.categories import MP3D_CATEGORIES
+    from rimbench.scenes.house import load_house
+    from rimbench.scenes.splits import split_seeds
+
+    counts = dict.fromkeys(MP3D_CATEGORIES, 0)
+    for seed in tqdm(split_seeds(split), desc=f"houses ({split})", unit="house"):
+        for obj in load_house(seed).objects:
+            if obj.category is not None:
+                counts[obj.category] += 1
+    click.echo(f"{split}: objects per category")
+    for category, count in sorted(counts.items(), key=lambda kv: -kv[1]):
+        click.echo(f"  {category:18s} {count}")
+    missing = [c for c, n in counts.items() if n == 0]
+    if missing:
+        click.echo(f"  missing: {', '.join(missing)}")
+
+
+@scenes.command("show")
+@click.argument("seed", type=int)
+@click.option("--robot", "robot_name", default="tiago_dual", show_default=True)
+@camera_options
+@click.option("--views", default=3, show_default=True, help="robot-camera views of objects")
+@click.option("--out", type=click.Path(dir_okay=False), default="map.png", show_default=True)
+@user_errors
+def scenes_show(seed, robot_name, views, out, **camera):
+    """Draw house SEED's top-down map and a few robot-camera views."""
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.scenes.house import load_house
+    from rimbench.sim.views import house_sheet
+
+    embodiment = get_embodiment(robot_name)
+    default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
+    spec = camera_from_options(default, **camera)
+    if camera.get("width") is None and camera.get("image_height") is None:
+        spec = spec.replace(width=320, height=240)
+    click.echo(house_sheet(load_house(seed), embodiment, spec, Path(out), views=views))
+
+
+@main.group()
 def camera():
     """Camera presets."""
 

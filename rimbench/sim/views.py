@@ -65,3 +65,73 @@ def robot_view_sheet(embodiment: Embodiment, camera: CameraSpec, out: Path) -> s
         joints += f", {embodiment.tilt_joint} {np.degrees(world.joint(embodiment.tilt_joint)):.1f} deg"
     return (f"wrote {out}: {embodiment.name} camera '{camera.name}' {camera.width}x{camera.height} "
             f"at {position[2]:.3f} m, tilt {world.camera_tilt_deg():.1f} deg{joints}")
+
+
+ROOM_COLOURS = {"living_room": (230, 160, 90), "kitchen": (110, 190, 110),
+                "dining_room": (210, 200, 90), "bedroom": (120, 150, 230),
+                "bathroom": (90, 200, 210), "office": (190, 130, 200), "gym": (220, 110, 110),
+                "corridor": (170, 170, 170)}
+
+
+def house_map(house, nav, trajectories=None, px_per_cell: int = 2) -> np.ndarray:
+    """Top-down map: rooms tinted by type, labelled objects marked, navigable space light."""
+    from rimbench.scenes.navigability import draw_topdown
+
+    rooms = [(np.asarray(r.polygon), r.room_type.replace("_", " "),
+              ROOM_COLOURS.get(r.room_type, (180, 180, 180))) for r in house.rooms]
+    objects = [(((np.asarray(o.bbox_min) + np.asarray(o.bbox_max)) / 2)[:2], o.category)
+               for o in house.objects if o.category is not None]
+    return draw_topdown(nav, rooms=rooms, objects=objects, trajectories=trajectories,
+                        px_per_cell=px_per_cell)
+
+
+def house_sheet(house, embodiment: Embodiment, camera: CameraSpec, out: Path, views: int = 3,
+                seed: int = 0) -> str:
+    """Write a PNG: the house's top-down map beside robot-camera views of a few objects."""
+    from rimbench.scenes.house import view_region
+
+    nav = house.navmesh(embodiment.radius, embodiment.height)
+    world = World(camera.replace(robot=embodiment.name), embodiment=embodiment,
+                  scene=house.mjcf_model())
+    renderer = Renderer(world.model, camera.width, camera.height)
+    rng = np.random.default_rng(seed)
+    labelled = [o for o in house.objects if o.category is not None]
+    chosen = [labelled[i] for i in rng.permutation(len(labelled))[:views]]
+    geom_object = house.object_of_geom(world.model, prefix="house/")
+    panels, poses = [], []
+    for obj in chosen:
+        cells = np.argwhere(view_region(nav, obj.footprint, radius=2.5))
+        if not len(cells):
+            continue
+        centre = (np.asarray(obj.bbox_min[:2]) + np.asarray(obj.bbox_max[:2])) / 2
+        points = nav.grid.cell_to_world((cells[:, 0], cells[:, 1]))
+        # Of a few standpoints facing the object, keep the one that sees most of it.
+        best, best_pixels = None, -1
+        for point in points[rng.permutation(len(points))[:12]]:
+            yaw = float(np.arctan2(*(centre - point)[::-1]))
+            world.set_base_pose(float(point[0]), float(point[1]), yaw)
+            seg = renderer.render(world.data, world.camera_id, depth=False,
+                                  segmentation=True).segmentation
+            pixels = int((geom_object[seg[seg >= 0]] == obj.instance_id).sum())
+            if pixels > best_pixels:
+                best, best_pixels = (point, yaw), pixels
+        (x, y), yaw = best
+        world.set_base_pose(float(x), float(y), yaw)
+        frame = renderer.render(world.data, world.camera_id, depth=False)
+        panels.append(_panel(frame.rgb, obj.category))
+        poses.append({"points": np.array([[x, y], [x + 0.5 * np.cos(yaw), y + 0.5 * np.sin(yaw)]]),
+                      "color": (200, 30, 30)})
+    top = house_map(house, nav, trajectories=poses)
+    height = PANEL_HEIGHT * max(1, len(panels))
+    scale = height / top.shape[0]
+    top = cv2.resize(top, (max(1, round(top.shape[1] * scale)), height), interpolation=cv2.INTER_AREA)
+    columns = [top]
+    if panels:
+        columns.append(np.concatenate(panels, axis=0))
+    write_png(out, np.concatenate(columns, axis=1))
+    counts = {}
+    for obj in labelled:
+        counts[obj.category] = counts.get(obj.category, 0) + 1
+    return (f"wrote {out}: {house.scene_id}, {len(house.rooms)} rooms, {len(labelled)} labelled "
+            f"objects ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}), "
+            f"navigable area {nav.area:.1f} m2 for {embodiment.name}")

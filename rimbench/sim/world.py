@@ -72,6 +72,7 @@ class World:
         self.model.vis.map.znear = NEAR_PLANE / extent
         self.model.vis.map.zfar = FAR_PLANE / extent
         self.data = mujoco.MjData(self.model)
+        self._update_poses()
         self.camera_id = self._id(mujoco.mjtObj.mjOBJ_CAMERA, CAMERA)
         self._lidar = [self._id(mujoco.mjtObj.mjOBJ_SENSOR, f"{LIDAR_SITE_PREFIX}{i}")
                        for i in range(self.embodiment.lidar.rays)] if self.embodiment.lidar else []
@@ -104,7 +105,7 @@ class World:
         actuator = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{ROBOT}/{name}")
         if actuator >= 0 and self.model.actuator_biastype[actuator] == mujoco.mjtBias.mjBIAS_AFFINE:
             self.data.ctrl[actuator] = value
-        mujoco.mj_kinematics(self.model, self.data)
+        self._update_poses()
 
     # -- base ----------------------------------------------------------------------------
     def base_pose(self) -> np.ndarray:
@@ -114,7 +115,12 @@ class World:
     def set_base_pose(self, x: float, y: float, yaw: float) -> None:
         for name, value in (("base_x", x), ("base_y", y), ("base_yaw", yaw)):
             self.data.qpos[self.model.jnt_qposadr[self.joint_id(name)]] = value
+        self._update_poses()
+
+    def _update_poses(self) -> None:
+        """Body, geom and camera poses for the current qpos (all rendering needs; no contacts)."""
         mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_camlight(self.model, self.data)
 
     def robot_in_collision(self) -> bool:
         """True if the robot penetrates anything in the world other than the floor it stands on.
@@ -135,8 +141,6 @@ class World:
     # -- camera --------------------------------------------------------------------------
     def camera_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position of the optical centre and its unit viewing direction."""
-        mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_camlight(self.model, self.data)
         pos = self.data.cam_xpos[self.camera_id].copy()
         forward = -self.data.cam_xmat[self.camera_id].reshape(3, 3)[:, 2]
         return pos, forward
