@@ -149,6 +149,61 @@ def scenes_show(seed, robot_name, views, out, **camera):
     click.echo(house_sheet(load_house(seed), embodiment, spec, Path(out), views=views))
 
 
+@scenes.command("import")
+@click.argument("mesh", type=click.Path(dir_okay=False))
+@click.option("--labels", required=True, type=click.Path(dir_okay=False),
+              help="JSON with per-object labels (see rimbench.scenes.importer)")
+@click.option("--scene-id", default=None, help="scene id (default: import/NAME-HASH)")
+@user_errors
+def scenes_import(mesh, labels, scene_id):
+    """Turn a static indoor mesh (GLB/OBJ/PLY) with object labels into a rimbench scene."""
+    from rimbench.scenes.house import house_dir, save_house
+    from rimbench.scenes.importer import import_scene
+
+    house = import_scene(mesh, labels, scene_id=scene_id)
+    directory = house_dir(house.scene_id)
+    save_house(house, directory)
+    click.echo(f"{house.scene_id}: {len(house.objects)} labelled objects, {len(house.rooms)} "
+               f"rooms, saved in {directory}")
+
+
+@main.group()
+def episodes():
+    """ObjectNav episode sets."""
+
+
+@episodes.command("generate")
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
+@click.option("--split", default="val", show_default=True)
+@click.option("--houses", type=int, default=None, help="only the first N houses of the split")
+@click.option("--per-house", type=int, default=None, help="episodes per house (default: the benchmark's)")
+@click.option("--out", type=click.Path(dir_okay=False), default=None,
+              help="episode file (default: the benchmark's file for the split)")
+@user_errors
+def episodes_generate(benchmark_name, split, houses, per_house, out):
+    """Sample a split's episodes: starts, goals and view points, in Habitat's layout."""
+    from rimbench.scenes.splits import split_seeds
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.episodes import generate_episode_set
+
+    benchmark = get_benchmark(benchmark_name)
+    seeds = list(split_seeds(split))[:houses] if houses else None
+    path = Path(out) if out else benchmark.episode_file(split)
+    if path is None:
+        raise RimbenchError(f"benchmark {benchmark.name} has no episode file for split "
+                            f"'{split}'; give --out FILE")
+    episode_set = generate_episode_set(benchmark, split, seeds=seeds, per_house=per_house)
+    episode_set.save(path)
+    counts: dict[str, int] = {}
+    for episode in episode_set.episodes:
+        counts[episode.object_category] = counts.get(episode.object_category, 0) + 1
+    distances = sorted(e.info["geodesic_distance"] for e in episode_set.episodes)
+    click.echo(f"wrote {path}: {len(episode_set.episodes)} episodes in "
+               f"{len(episode_set.scene_hashes)} houses, geodesic start distance median "
+               f"{distances[len(distances) // 2]:.1f} m (max {distances[-1]:.1f} m)")
+    click.echo("  " + ", ".join(f"{c} {n}" for c, n in sorted(counts.items(), key=lambda kv: -kv[1])))
+
+
 @main.group()
 def camera():
     """Camera presets."""

@@ -27,6 +27,7 @@ import cv2
 import mujoco
 import numpy as np
 from dm_control import mjcf
+from scipy import ndimage
 
 import rimbench  # noqa: F401  (GL backend before mujoco users)
 from rimbench.errors import RimbenchError
@@ -42,6 +43,7 @@ from rimbench.sim.contact import (COLLISION_GROUP, WORLD_CONAFFINITY, WORLD_CONT
 GENERATOR_VERSION = "1"
 VIEW_RADIUS = 1.0            # m from an object's footprint: Habitat's view-point radius
 GRID_RESOLUTION = 0.05       # m per navigability cell
+MIN_PASSAGE = 0.2            # m: narrower free bands for the robot's centre are closed
 FLOOR_BAND = 0.05            # obstacles are what reaches between this height and the robot's
 CEILING_GROUP = 2            # rendered; hidden in top-down views
 DOOR_RGBA = (0.55, 0.38, 0.22, 1.0)
@@ -87,6 +89,7 @@ class House:
         self.scene_id, self.seed, self.rooms, self.objects = scene_id, seed, rooms, objects
         self.xml, self.assets, self.wall_height, self.source = xml, assets, wall_height, source
         self._grids: dict[float, OccupancyGrid] = {}
+        self._navmeshes: dict[tuple[float, float], NavigationMesh] = {}
 
     # -- identity --------------------------------------------------------------------------
     def metadata(self) -> dict:
@@ -136,11 +139,21 @@ class House:
 
     def navmesh(self, radius: float, height: float) -> NavigationMesh:
         """Navigable space of a robot of this radius and height inside the rooms: the largest
-        connected region (the outside of the house is never navigable)."""
-        nav = navigation_mesh(self.occupancy(height), radius)
-        inside = NavigationMesh(grid=nav.grid, radius=radius,
-                                navigable=nav.navigable & self._inside(nav.grid))
-        return inside.largest_component()
+        connected region (the outside of the house is never navigable).
+
+        Slivers narrower than MIN_PASSAGE for the robot's centre are removed: an agent that
+        moves in 0.25 m steps and 30 deg turns threads them only by chance, and a geodesic
+        distance through them would understate how far the goal really is.
+        """
+        key = (round(radius, 3), round(height, 3))
+        if key not in self._navmeshes:
+            nav = navigation_mesh(self.occupancy(height), radius)
+            cells = max(1, round(MIN_PASSAGE / 2 / nav.grid.resolution))
+            disk = np.hypot(*np.mgrid[-cells:cells + 1, -cells:cells + 1]) <= cells
+            free = ndimage.binary_opening(nav.navigable & self._inside(nav.grid), structure=disk)
+            self._navmeshes[key] = NavigationMesh(grid=nav.grid, radius=radius,
+                                                  navigable=free).largest_component()
+        return self._navmeshes[key]
 
     def _inside(self, grid: OccupancyGrid) -> np.ndarray:
         """Cells whose centre lies in some room polygon."""
@@ -344,7 +357,21 @@ def generate_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
 
 
 # -- cache ----------------------------------------------------------------------------------
-def _house_dir(scene_id: str) -> Path:
+_GENERATOR_MODULES = ("floorplan", "placement", "assets", "priors", "convex", "house")
+
+
+def generator_fingerprint() -> str:
+    """Hash of the generator's source: a code change never reuses houses cached before it."""
+    h = hashlib.sha256()
+    for name in _GENERATOR_MODULES:
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()[:12]
+
+
+def house_dir(scene_id: str) -> Path:
+    """Cache folder of a house: procedural ones are keyed by the generator's fingerprint."""
+    if scene_id.startswith(f"rimbench-v{GENERATOR_VERSION}/"):
+        return cache_dir() / "houses" / f"{scene_id}-{generator_fingerprint()}"
     return cache_dir() / "houses" / scene_id
 
 
@@ -391,7 +418,7 @@ def read_house(directory: Path) -> House:
 
 def load_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
     """The house of a seed from the cache, building and caching it on a miss."""
-    directory = _house_dir(scene_id_for_seed(int(seed)))
+    directory = house_dir(scene_id_for_seed(int(seed)))
     if (directory / "house.json").is_file():
         try:
             return read_house(directory)

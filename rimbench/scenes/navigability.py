@@ -535,40 +535,51 @@ def segment_is_navigable(nav: NavigationMesh, a: Any, b: Any) -> bool:
     """True when every cell the segment a-b passes through is navigable.
 
     Conservative: passing exactly through a cell corner needs all four cells around it.
+    A scalar grid traversal (Amanatides & Woo): this runs for every move the env makes and
+    every state the shortest-path follower expands, so it avoids numpy's per-call overhead.
     """
     g = nav.grid
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    ua = (a - g.origin) / g.resolution  # continuous (x, y) cell coordinates
-    ub = (b - g.origin) / g.resolution
-    d = ub - ua
-    ts = [np.array([0.0, 1.0])]
-    cross = []
-    for k in range(2):
-        if abs(d[k]) > 1e-12:
-            lo, hi = sorted((ua[k], ub[k]))
-            lines = np.arange(math.floor(lo) + 1, math.ceil(hi))
-            if len(lines):
-                t = (lines - ua[k]) / d[k]
-                cross.append(t)
-    if cross:
-        ts.append(np.concatenate(cross))
-    t = np.unique(np.concatenate(ts))
-    mids = 0.5 * (t[1:] + t[:-1]) if len(t) > 1 else t
-    pts = [ua + mids[:, None] * d, ua[None], ub[None]]
-    if cross:
-        tc = np.concatenate(cross)
-        pc = ua + tc[:, None] * d
-        e = 1e-6
-        for sx in (-e, e):
-            for sy in (-e, e):
-                pts.append(pc + [sx, sy])
-    P = np.concatenate(pts)
-    col = np.floor(P[:, 0]).astype(np.int64)
-    row = np.floor(P[:, 1]).astype(np.int64)
-    if not g.in_bounds(row, col).all():
+    navigable = nav.navigable
+    ny, nx = navigable.shape
+    res = g.resolution
+    ax, ay = (float(a[0]) - g.origin[0]) / res, (float(a[1]) - g.origin[1]) / res
+    bx, by = (float(b[0]) - g.origin[0]) / res, (float(b[1]) - g.origin[1]) / res
+    col, row = math.floor(ax), math.floor(ay)
+    end_col, end_row = math.floor(bx), math.floor(by)
+
+    def free(r: int, c: int) -> bool:
+        return 0 <= r < ny and 0 <= c < nx and bool(navigable[r, c])
+
+    if not free(row, col) or not free(end_row, end_col):
         return False
-    return bool(nav.navigable[row, col].all())
+    dx, dy = bx - ax, by - ay
+    step_c = 1 if dx > 0 else -1
+    step_r = 1 if dy > 0 else -1
+    inf = float("inf")
+    t_dx = abs(1.0 / dx) if dx else inf
+    t_dy = abs(1.0 / dy) if dy else inf
+    t_x = ((col + 1 - ax) if dx > 0 else (ax - col)) * t_dx if dx else inf
+    t_y = ((row + 1 - ay) if dy > 0 else (ay - row)) * t_dy if dy else inf
+    eps = 1e-9
+    while (row, col) != (end_row, end_col):
+        if min(t_x, t_y) > 1.0 + eps:
+            break
+        if abs(t_x - t_y) <= eps:   # through a corner: both side cells and the diagonal one
+            if not (free(row, col + step_c) and free(row + step_r, col)):
+                return False
+            col += step_c
+            row += step_r
+            t_x += t_dx
+            t_y += t_dy
+        elif t_x < t_y:
+            col += step_c
+            t_x += t_dx
+        else:
+            row += step_r
+            t_y += t_dy
+        if not free(row, col):
+            return False
+    return True
 
 
 def path_length(points: Any) -> float:

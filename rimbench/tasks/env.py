@@ -54,14 +54,14 @@ def load_episode_set(benchmark: Benchmark, split: str, episodes=None) -> Episode
 def house_for_scene(scene_id: str) -> House:
     """The house an episode names: procedural houses by seed, imported ones from the cache."""
     from rimbench.resources import cache_dir
-    from rimbench.scenes.house import GENERATOR_VERSION, read_house, scene_id_for_seed
+    from rimbench.scenes.house import GENERATOR_VERSION, house_dir, read_house, scene_id_for_seed
 
     prefix = f"rimbench-v{GENERATOR_VERSION}/house_"
     if scene_id.startswith(prefix):
         seed = int(scene_id[len(prefix):])
         if scene_id_for_seed(seed) == scene_id:
             return load_house(seed)
-    directory = cache_dir() / "houses" / scene_id
+    directory = house_dir(scene_id)
     if (directory / "house.json").is_file():
         return read_house(directory)
     raise RimbenchError(f"unknown scene '{scene_id}' (not a procedural house of generator "
@@ -141,7 +141,9 @@ class ObjectNavEnv(gym.Env):
             index = matches[0]
         elif "episode_index" in options:
             index = int(options["episode_index"])
-        else:
+        elif seed is not None:   # a seeded reset draws its episode from the seed
+            index = int(self.np_random.integers(len(self.episode_set.episodes)))
+        else:                    # otherwise episodes come in file order
             index = self._next_episode
         index %= len(self.episode_set.episodes)
         self._next_episode = index + 1

@@ -51,12 +51,26 @@ class ShortestPathFollower:
         return self._plan.pop(0)[0]
 
     def _distance(self, position) -> float:
-        return float(self.field.distance_at(position))
+        """Geodesic distance to the goal: the field's cell value, exact near the goal.
+
+        The cell value (no sub-cell correction) guides the search cheaply; within two cells
+        of the success distance the exact reading decides, as the Success metric does.
+        """
+        grid = self.nav.grid
+        col = math.floor((position[0] - grid.origin[0]) / grid.resolution)
+        row = math.floor((position[1] - grid.origin[1]) / grid.resolution)
+        distance = self.field.distance
+        if not (0 <= row < distance.shape[0] and 0 <= col < distance.shape[1]):
+            return math.inf
+        value = float(distance[row, col])
+        if value < self.success_distance + 2 * grid.resolution:
+            return float(self.field.distance_at(position))
+        return value
 
     def _search(self, position: np.ndarray, yaw: float) -> list[tuple[Action, tuple]]:
         """Actions (each with the state key it is taken from) ending with STOP at the goal."""
         start = self._key(position, yaw)
-        h0 = self._distance(position)
+        h0 = float(self.field.distance_at(position))
         if not math.isfinite(h0):
             return []
         frontier = [(HEURISTIC_WEIGHT * h0 / self.forward_step, 0, start)]

@@ -1,0 +1,80 @@
+"""ObjectNav env steps per second (random actions, RGB-D 160x120) next to raw rendering.
+
+    python benchmarks/env_speed.py [--benchmark objectnav-tiago] [--steps 500]
+
+One process, then two workers (gymnasium AsyncVectorEnv), then raw mjr_render +
+mjr_readPixels of the same world model (no env logic at all), all in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+
+import rimbench  # noqa: F401
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--benchmark", default="objectnav-tiago")
+    parser.add_argument("--steps", type=int, default=500)
+    args = parser.parse_args()
+
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.env import ENV_ID, ObjectNavEnv
+    from rimbench.tasks.episodes import generate_episode_set
+
+    benchmark = get_benchmark(args.benchmark)
+    path = benchmark.episode_file("val")
+    if path is None or not path.is_file():   # fall back to a small fresh set
+        path = tempfile.mktemp(suffix=".json.gz")
+        generate_episode_set(benchmark, "val", seeds=[0], per_house=4, progress=False).save(path)
+    rng = np.random.default_rng(0)
+    actions = rng.choice([1, 1, 1, 2, 3], size=args.steps)   # mostly forward, never stop
+
+    env = ObjectNavEnv(benchmark, "val", episodes=path)
+    env.reset(options={"episode_index": 0})
+    start = time.perf_counter()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(int(action))
+        if terminated or truncated:
+            env.reset(options={"episode_index": 0})
+    single = args.steps / (time.perf_counter() - start)
+
+    renderer, world = env.renderer, env.world
+    view = renderer.camera(world.camera_id)
+    cam = env.camera
+    rect = mujoco.MjrRect(0, 0, cam.width, cam.height)
+    rgb = np.empty((cam.height, cam.width, 3), np.uint8)
+    zbuf = np.empty((cam.height, cam.width), np.float32)
+    renderer.make_current()
+    start = time.perf_counter()
+    for _ in range(args.steps):
+        mujoco.mjv_updateScene(world.model, world.data, renderer._option, None, view,
+                               mujoco.mjtCatBit.mjCAT_ALL, renderer._scene)
+        mujoco.mjr_render(rect, renderer._scene, renderer._context)
+        mujoco.mjr_readPixels(rgb, zbuf, rect, renderer._context)
+    raw = args.steps / (time.perf_counter() - start)
+    env.close()
+
+    vec = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV_ID, benchmark=benchmark.name,
+                                                      split="val", episodes=str(path))] * 2)
+    vec.reset(seed=0)
+    start = time.perf_counter()
+    for action in actions[: args.steps // 2]:
+        vec.step(np.array([action, action]))
+    double = 2 * (args.steps // 2) / (time.perf_counter() - start)
+    vec.close()
+
+    print(f"{benchmark.name}, RGB-D {cam.width}x{cam.height}, {args.steps} steps")
+    print(f"  raw render (same house, no env)  {raw:7.1f} frames/s")
+    print(f"  env, 1 process                    {single:7.1f} steps/s  (overhead {1 - single / raw:.0%} of raw)")
+    print(f"  env, 2 workers (AsyncVectorEnv)   {double:7.1f} steps/s")
+
+
+if __name__ == "__main__":
+    main()

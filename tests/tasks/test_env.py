@@ -1,0 +1,175 @@
+"""The ObjectNav env: Habitat's action semantics, observations, metrics and the oracle."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from rimbench.tasks.actions import Action
+from rimbench.tasks.benchmark import get_benchmark
+from rimbench.tasks.env import ENV_ID, ObjectNavEnv
+from rimbench.tasks.episodes import EpisodeSet, generate_episode_set
+
+
+@pytest.fixture(scope="module", params=["objectnav-habitat", "objectnav-tiago"])
+def episode_file(request, tmp_path_factory):
+    benchmark = get_benchmark(request.param)
+    episodes = generate_episode_set(benchmark, "val", seeds=[7], per_house=4, progress=False)
+    path = tmp_path_factory.mktemp("episodes") / f"{request.param}.json.gz"
+    episodes.save(path)
+    return request.param, path
+
+
+def _env(episode_file, **kwargs):
+    name, path = episode_file
+    return ObjectNavEnv(name, "val", episodes=path, **kwargs)
+
+
+def test_passes_gymnasium_env_checker(episode_file):
+    env = _env(episode_file, semantic=True, expert=True)
+    check_env(env, skip_render_check=True)
+    env.close()
+
+
+def test_gym_make_and_observation_layout(episode_file):
+    name, path = episode_file
+    env = gym.make(ENV_ID, benchmark=name, split="val", episodes=path)
+    obs, info = env.reset(seed=0)
+    assert obs["rgb"].shape == (120, 160, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["depth"].shape == (120, 160, 1) and obs["depth"].dtype == np.float32
+    assert 0.5 <= obs["depth"].min() and obs["depth"].max() <= 5.0
+    assert np.allclose(obs["gps"], 0) and np.allclose(obs["compass"], 0)
+    category = env.unwrapped.episode.object_category
+    assert obs["objectgoal"][0] == get_benchmark(name).categories.index(category)
+    assert info["distance_to_goal"] == pytest.approx(env.unwrapped.episode.info["geodesic_distance"], abs=0.05)
+    env.close()
+
+
+def _free_heading(env):
+    """Turn left until a forward step is free; return the number of turns."""
+    for turns in range(12):
+        target = env._position + 0.25 * np.array([math.cos(env._yaw), math.sin(env._yaw)])
+        from rimbench.scenes.navigability import segment_is_navigable
+        if segment_is_navigable(env.nav, env._position, target):
+            return turns
+        env.step(Action.TURN_LEFT)
+    raise AssertionError("boxed in")
+
+
+def test_gps_and_compass_follow_the_moves(episode_file):
+    env = _env(episode_file)
+    obs, _ = env.reset(options={"episode_index": 0})
+    obs, *_ = env.step(Action.TURN_LEFT)
+    assert obs["compass"][0] == pytest.approx(math.radians(30), abs=1e-5)
+    assert np.allclose(obs["gps"], 0)
+    turns = _free_heading(env)
+    obs, _, _, _, info = env.step(Action.MOVE_FORWARD)
+    heading = math.radians(30 * (1 + turns))
+    heading = math.atan2(math.sin(heading), math.cos(heading))
+    assert obs["gps"] == pytest.approx([0.25 * math.cos(heading), 0.25 * math.sin(heading)], abs=1e-5)
+    assert info["path_length"] == pytest.approx(0.25)
+    assert info["collisions"] == 0
+    env.close()
+
+
+def test_blocked_move_does_not_slide_and_counts_a_collision(episode_file):
+    env = _env(episode_file)
+    env.reset(options={"episode_index": 1})
+    # Walk forward until blocked (no sliding: the pose stays, a collision is counted).
+    for _ in range(200):
+        before = env.pose
+        _, _, _, _, info = env.step(Action.MOVE_FORWARD)
+        if info["collisions"]:
+            assert env.pose == before
+            assert info["path_length"] == pytest.approx(info["steps"] - 1 and info["path_length"])
+            break
+    else:
+        raise AssertionError("never blocked")
+    env.close()
+
+
+def test_look_down_and_up_tilt_the_camera_within_the_joint_range(episode_file):
+    env = _env(episode_file)
+    _, info = env.reset(options={"episode_index": 0})
+    tilt0 = info["tilt_deg"]
+    _, _, _, _, info = env.step(Action.LOOK_DOWN)
+    assert info["tilt_deg"] == pytest.approx(tilt0 - 30, abs=0.1)
+    lo, hi = env.world.tilt_range_deg()
+    for _ in range(6):
+        _, _, _, _, info = env.step(Action.LOOK_DOWN)
+    assert info["tilt_deg"] >= lo - 0.1
+    for _ in range(10):
+        _, _, _, _, info = env.step(Action.LOOK_UP)
+    assert info["tilt_deg"] <= hi + 0.1
+    # Reset restores the camera's own tilt.
+    _, info = env.reset(options={"episode_index": 0})
+    assert info["tilt_deg"] == pytest.approx(tilt0, abs=0.1)
+    env.close()
+
+
+def test_stop_terminates_and_budget_truncates(episode_file, tmp_path):
+    name, path = episode_file
+    env = _env(episode_file)
+    env.reset(options={"episode_index": 0})
+    _, _, terminated, truncated, info = env.step(Action.STOP)
+    assert terminated and not truncated and info["success"] == 0.0
+    toml = tmp_path / "short.toml"
+    text = get_benchmark(name).path.read_text().replace("max_steps = 500", "max_steps = 3")
+    toml.write_text(text.replace(f'name = "{name}"', f'name = "{name}"'))
+    short = ObjectNavEnv(str(toml), "val", episodes=path)
+    short.reset(options={"episode_index": 0})
+    for step in range(3):
+        _, _, terminated, truncated, _ = short.step(Action.TURN_LEFT)
+    assert truncated and not terminated
+    env.close(), short.close()
+
+
+def test_oracle_succeeds_on_every_episode(episode_file):
+    env = _env(episode_file, expert=True)
+    for index in range(len(env.episode_set.episodes)):
+        obs, _ = env.reset(options={"episode_index": index})
+        for _ in range(500):
+            obs, _, terminated, truncated, info = env.step(int(obs["expert_action"][0]))
+            if terminated or truncated:
+                break
+        assert info["success"] == 1.0, (index, info)
+        assert info["spl"] > 0.8
+    env.close()
+
+
+def test_semantic_shows_the_goal_from_a_view_point(episode_file):
+    env = _env(episode_file, semantic=True)
+    env.reset(options={"episode_index": 0})
+    goal_id = env.categories.index(env.episode.object_category)
+    goals = env.episode_set.goals(env.episode)
+    best = max((vp for g in goals for vp in g.view_points), key=lambda vp: vp.iou)
+    from rimbench.tasks.episodes import quat_to_yaw
+    env._position = np.array(best.position[:2])
+    env._yaw = quat_to_yaw(best.rotation)
+    env.world.set_base_pose(*env._position, env._yaw)
+    env.world.set_tilt_deg(max(env.world.tilt_range_deg()[0], -30.0))
+    obs = env._observation()
+    assert (obs["semantic"] == goal_id).any()
+    env.close()
+
+
+def test_scene_hash_mismatch_is_reported(episode_file, tmp_path):
+    name, path = episode_file
+    episodes = EpisodeSet.load(path)
+    episodes.scene_hashes = {k: "0" * 64 for k in episodes.scene_hashes}
+    bad = tmp_path / "bad.json.gz"
+    episodes.save(bad)
+    env = ObjectNavEnv(name, "val", episodes=bad)
+    from rimbench.errors import RimbenchError
+    with pytest.raises(RimbenchError, match="does not match the episode set"):
+        env.reset()
+
+
+def test_corrupt_episode_file_is_one_line(tmp_path):
+    from rimbench.errors import RimbenchError
+    bad = tmp_path / "bad.json.gz"
+    bad.write_bytes(b"not gzip")
+    with pytest.raises(RimbenchError, match="corrupt episode file"):
+        EpisodeSet.load(bad)
