@@ -204,6 +204,80 @@ def episodes_generate(benchmark_name, split, houses, per_house, out):
     click.echo("  " + ", ".join(f"{c} {n}" for c, n in sorted(counts.items(), key=lambda kv: -kv[1])))
 
 
+def camera_overrides(robot: str, camera_preset=None, width=None, image_height=None, hfov=None,
+                     vfov=None, camera_height=None, tilt=None, mount=None, depth_min=None,
+                     depth_max=None, depth_noise=None) -> dict:
+    """CameraSpec field overrides for a benchmark's camera from the CLI's camera options."""
+    import dataclasses
+
+    from rimbench.sim.camera import camera_preset as get_preset
+
+    overrides: dict = {}
+    if camera_preset:
+        preset = get_preset(camera_preset)
+        if preset.robot != robot:
+            raise RimbenchError(f"camera preset '{camera_preset}' is for {preset.robot}, the "
+                                f"benchmark's robot is {robot}")
+        overrides = {k: v for k, v in dataclasses.asdict(preset).items()
+                     if k not in ("robot", "width", "height")}
+    fields = dict(width=width, height=image_height, hfov_deg=hfov, vfov_deg=vfov,
+                  height_m=camera_height, tilt_deg=tilt, mount=mount, noise=depth_noise)
+    overrides.update({k: v for k, v in fields.items() if v is not None})
+    if depth_min is not None or depth_max is not None:
+        overrides["depth_range"] = (depth_min, depth_max)
+    return overrides
+
+
+@main.command()
+@click.option("--policy", required=True, help="random, oracle, fbe, rim, gru, episodic or module:Class")
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
+@click.option("--split", default="val", show_default=True)
+@click.option("--episodes", "episode_count", type=int, default=None,
+              help="only the first N episodes of the split")
+@click.option("--workers", type=int, default=1, show_default=True)
+@camera_options
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="results folder (default results/BENCHMARK-SPLIT-POLICY-sSEED)")
+@click.option("--episode-file", type=click.Path(dir_okay=False), default=None,
+              help="episodes to use instead of the benchmark's own")
+@click.option("--plots", type=int, default=4, show_default=True, help="trajectory plots to draw")
+@click.option("--video", is_flag=True, help="also write MP4s of the camera beside the map")
+@user_errors
+def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
+        video, **camera):
+    """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.evaluation import evaluate
+
+    benchmark = get_benchmark(benchmark_name)
+    overrides = camera_overrides(benchmark.robot, **camera)
+    if "depth_range" in overrides:
+        near, far = overrides["depth_range"]
+        base = benchmark.camera().depth_range
+        overrides["depth_range"] = (base[0] if near is None else near, base[1] if far is None else far)
+    summary = evaluate(policy, benchmark=benchmark.name if benchmark.path is None or
+                       benchmark.path.parent.name == "tasks" else str(benchmark.path),
+                       split=split, episodes=episode_count, workers=workers,
+                       camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
+                       plots=plots, video=video)
+    overall = summary["overall"]
+    click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
+                        f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))
+
+
+@main.command("leaderboard")
+@click.argument("result_dirs", nargs=-1, required=True, type=click.Path(file_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), default=".", show_default=True,
+              help="where leaderboard.md, .csv and .html go")
+@user_errors
+def leaderboard_command(result_dirs, out):
+    """Rank result folders of one benchmark and episode set into Markdown, CSV and HTML."""
+    from rimbench.tasks.leaderboard import leaderboard
+
+    click.echo(leaderboard(list(result_dirs), out=out))
+
+
 @main.group()
 def camera():
     """Camera presets."""

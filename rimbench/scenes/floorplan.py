@@ -1419,11 +1419,31 @@ def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -
 # ---------------------------------------------------------------------------------------------
 # debug drawing
 
-_TYPE_COLORS = {  # BGR
+ROOM_TYPE_COLORS = {  # BGR
     "living_room": (150, 200, 240), "kitchen": (140, 230, 200), "dining_room": (190, 220, 150),
     "bedroom": (230, 190, 170), "bathroom": (240, 230, 140), "office": (200, 170, 220),
     "gym": (170, 170, 170), "corridor": (215, 215, 215),
 }
+
+
+def draw_structure(img: np.ndarray, plan: FloorPlan, px) -> None:
+    """Draw walls (black; lintels skipped), openings (doors orange, open green) and door
+    leaves (brown) into a BGR image; px(x, y) maps world metres to pixel coordinates."""
+    import cv2
+
+    for w in plan.walls:
+        if w.center[2] - w.half_size[2] > 0.5:  # lintels
+            continue
+        cx, cy, _ = w.center
+        hx, hy, _ = w.half_size
+        cv2.rectangle(img, px(cx - hx, cy + hy), px(cx + hx, cy - hy), (0, 0, 0), -1)
+    for o in plan.openings:
+        (ax, ay), (bx, by) = o.clear_rect(o.width, plan.wall_thickness)
+        col = (0, 140, 255) if o.kind == "door" else (0, 180, 0)
+        cv2.rectangle(img, px(ax, by), px(bx, ay), col, -1)
+        if o.leaf_center is not None:
+            (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
+            cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
 
 
 def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
@@ -1442,20 +1462,8 @@ def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
 
     for r in plan.rooms:
         pts = np.array([px(x, y) for x, y in r.polygon], np.int32)
-        cv2.fillPoly(img, [pts], _TYPE_COLORS.get(r.room_type, (200, 200, 200)))
-    for w in plan.walls:
-        if w.center[2] - w.half_size[2] > 0.5:  # lintels
-            continue
-        cx, cy, _ = w.center
-        hx, hy, _ = w.half_size
-        cv2.rectangle(img, px(cx - hx, cy + hy), px(cx + hx, cy - hy), (0, 0, 0), -1)
-    for o in plan.openings:
-        (ax, ay), (bx, by) = o.clear_rect(o.width, plan.wall_thickness)
-        col = (0, 140, 255) if o.kind == "door" else (0, 180, 0)
-        cv2.rectangle(img, px(ax, by), px(bx, ay), col, -1)
-        if o.leaf_center is not None:
-            (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
-            cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
+        cv2.fillPoly(img, [pts], ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200)))
+    draw_structure(img, plan, px)
     for li in plan.lights:
         cv2.circle(img, px(li.position[0], li.position[1]), max(2, px_per_m // 10), (0, 220, 255), -1)
     for r in plan.rooms:

@@ -12,6 +12,7 @@ same seed and version give the same hash on any machine, and episode sets can re
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -360,6 +361,7 @@ def generate_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
 _GENERATOR_MODULES = ("floorplan", "placement", "assets", "priors", "convex", "house")
 
 
+@functools.cache
 def generator_fingerprint() -> str:
     """Hash of the generator's source: a code change never reuses houses cached before it."""
     h = hashlib.sha256()

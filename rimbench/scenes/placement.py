@@ -1070,7 +1070,6 @@ class _Placer:
         return False
 
     def _bedside(self, rs: _RoomState, bv: int, n_stands: int, tries: int) -> bool:
-        cfg = self.cfg
         bseed = self.new_seed()
         binfo = asset_summary("bed", bv, bseed)
         nseed = self.new_seed()
@@ -1642,7 +1641,7 @@ def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
     thick bars, on-top objects outlined, labels with kind and instance id."""
     import cv2
 
-    from rimbench.scenes.floorplan import _TYPE_COLORS
+    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, draw_structure
 
     (x0, y0), (x1, y1) = plan.bounds()
     pad = 0.5
@@ -1657,24 +1656,12 @@ def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
         return np.array([px(float(a), float(b)) for a, b in pts], np.int32)
 
     for r in plan.rooms:
-        c = _TYPE_COLORS.get(r.room_type, (200, 200, 200))
+        c = ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200))
         c = tuple(int(255 - (255 - v) * 0.45) for v in c)
         cv2.fillPoly(img, [poly(r.polygon)], c)
     for (zx0, zy0), (zx1, zy1) in plan.door_clearance_zones():
         cv2.rectangle(img, px(zx0, zy1), px(zx1, zy0), (215, 215, 215), 1)
-    for w in plan.walls:
-        if w.center[2] - w.half_size[2] > 0.5:
-            continue
-        cx, cy, _ = w.center
-        hx, hy, _ = w.half_size
-        cv2.rectangle(img, px(cx - hx, cy + hy), px(cx + hx, cy - hy), (0, 0, 0), -1)
-    for o in plan.openings:
-        (ax, ay), (bx, by) = o.clear_rect(o.width, plan.wall_thickness)
-        col = (0, 140, 255) if o.kind == "door" else (0, 180, 0)
-        cv2.rectangle(img, px(ax, by), px(bx, ay), col, -1)
-        if o.leaf_center is not None:
-            (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
-            cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
+    draw_structure(img, plan, px)
     objs = list(objects)
     order = sorted(objs, key=lambda o: (0 if (o.support is None and o.position[2] == 0.0) else 1))
     scale = px_per_m / 160.0

@@ -67,18 +67,14 @@ def robot_view_sheet(embodiment: Embodiment, camera: CameraSpec, out: Path) -> s
             f"at {position[2]:.3f} m, tilt {world.camera_tilt_deg():.1f} deg{joints}")
 
 
-ROOM_COLOURS = {"living_room": (230, 160, 90), "kitchen": (110, 190, 110),
-                "dining_room": (210, 200, 90), "bedroom": (120, 150, 230),
-                "bathroom": (90, 200, 210), "office": (190, 130, 200), "gym": (220, 110, 110),
-                "corridor": (170, 170, 170)}
-
-
 def house_map(house, nav, trajectories=None, px_per_cell: int = 2) -> np.ndarray:
     """Top-down map: rooms tinted by type, labelled objects marked, navigable space light."""
     from rimbench.scenes.navigability import draw_topdown
 
+    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS  # BGR
+
     rooms = [(np.asarray(r.polygon), r.room_type.replace("_", " "),
-              ROOM_COLOURS.get(r.room_type, (180, 180, 180))) for r in house.rooms]
+              ROOM_TYPE_COLORS.get(r.room_type, (180, 180, 180))[::-1]) for r in house.rooms]
     objects = [(((np.asarray(o.bbox_min) + np.asarray(o.bbox_max)) / 2)[:2], o.category)
                for o in house.objects if o.category is not None]
     return draw_topdown(nav, rooms=rooms, objects=objects, trajectories=trajectories,

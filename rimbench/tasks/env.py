@@ -15,7 +15,6 @@ id, and optionally `semantic` (H, W, 1) int32 category id per pixel (-1: none) a
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np

@@ -1,7 +1,6 @@
 """The URDF loader and MuJoCo builder are generic: a second robot in another style loads,
 compiles and moves under its own actuators; bad files fail with one line naming the spot."""
 
-import math
 
 import mujoco
 import numpy as np
@@ -13,7 +12,7 @@ from rimbench.robots.mjcf_builder import build_mjcf
 from rimbench.robots.urdf import load_urdf
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.world import World
-from tests.robots.urdf_fixtures import ROVER_URDF, WHEEL_RADIUS, rover_embodiment, write_rover
+from tests.robots.urdf_fixtures import ROVER_URDF, rover_embodiment, write_rover
 
 
 def test_rover_loads_with_meshes_from_package_and_relative_paths(tmp_path):

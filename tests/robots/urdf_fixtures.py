@@ -7,7 +7,6 @@ found through package:// and relative paths, a prismatic sensor mast and a fixed
 
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
 ROVER_URDF = """<?xml version="1.0"?>

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rimbench.errors import RimbenchError
-from rimbench.scenes import convex, priors
+from rimbench.scenes import priors
 from rimbench.scenes.assets import CLUTTER_KINDS, Asset, asset_kinds, make_asset, num_variants
 from rimbench.scenes.categories import HM3D_CATEGORIES, MP3D_CATEGORIES, category_id
 

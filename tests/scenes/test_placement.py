@@ -160,7 +160,6 @@ def test_nothing_in_door_zones_or_door_gaps():
     for seed in CHECK_SEEDS:
         p = plan(seed)
         zones = [np.array([[a[0], a[1]], [b[0], a[1]], [b[0], b[1]], [a[0], b[1]]]) for a, b in p.door_clearance_zones()]
-        h = p.wall_thickness / 2
         for o in placed(seed):
             if _is_floor(o):
                 for z in zones:

@@ -8,9 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from rimbench.cli import main
-from rimbench.scenes.empty_room import empty_room
 from rimbench.sim.camera import camera_preset
-from rimbench.sim.world import ROBOT, World
+from rimbench.sim.world import World
 
 
 @pytest.fixture(scope="module")

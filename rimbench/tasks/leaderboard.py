@@ -1,0 +1,228 @@
+"""Rank evaluation results: `rimbench leaderboard DIR...` -> leaderboard.md, .csv and .html.
+
+Each directory is an `evaluate` output: its summary.json is read (or, when it is missing,
+recomputed from run.json and episodes.jsonl). Entries are ranked by SPL, then SR. Only
+results on the same episodes are ranked together: same benchmark (and task settings), same
+split, same episode-set version and content hash, and the same number of episodes;
+anything else is refused with a one-line RimbenchError naming both directories. Cameras,
+policies and seeds may differ (that is what a leaderboard compares).
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import math
+from pathlib import Path
+
+from rimbench.errors import RimbenchError
+from rimbench.io import atomic_write_text
+from rimbench.tasks.evaluation import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
+                                       read_json, summarize)
+
+COLUMNS = (("success", "SR", 3), ("spl", "SPL", 3), ("soft_spl", "SoftSPL", 3),
+           ("distance_to_goal", "DTG (m)", 2))
+CSV_NAMES = {"success": "sr", "spl": "spl", "soft_spl": "soft_spl", "distance_to_goal": "dtg"}
+# (summary field, what differs) that must agree between ranked results, in the order checked
+MUST_MATCH = (("benchmark", "benchmarks"), ("task", "task settings"), ("split", "splits"),
+              ("episode_set_version", "episode-set versions"),
+              ("episode_set_hash", "episode sets"), ("episodes", "episode subsets"))
+
+
+def load_summary(directory: str | Path) -> dict:
+    """A result directory's summary.json, or the summary recomputed from its episodes.jsonl."""
+    directory = Path(directory)
+    if (directory / SUMMARY_JSON).is_file():
+        summary = read_json(directory / SUMMARY_JSON)
+    elif (directory / EPISODES_FILE).is_file():
+        if not (directory / RUN_FILE).is_file():
+            raise RimbenchError(f"{directory}: {EPISODES_FILE} without {RUN_FILE}; not an "
+                                f"evaluate output directory")
+        run_info = read_json(directory / RUN_FILE)
+        records = read_episode_results(directory / EPISODES_FILE)
+        if not records:
+            raise RimbenchError(f"{directory}: no finished episodes in {EPISODES_FILE}")
+        records.sort(key=lambda r: (r.get("episode_index", math.inf), str(r["episode_id"])))
+        summary = summarize(records, run_info)
+    else:
+        raise RimbenchError(f"{directory}: no {SUMMARY_JSON} or {EPISODES_FILE} (not an evaluate "
+                            f"output directory)")
+    for field in ("benchmark", "episodes", "overall"):
+        if field not in summary:
+            raise RimbenchError(f"{directory}/{SUMMARY_JSON}: no '{field}' field")
+    return summary
+
+
+def _short(field: str, value) -> str:
+    if field == "episode_set_hash":
+        return str(value)[:12]
+    if isinstance(value, dict):
+        return ", ".join(f"{k}={v}" for k, v in sorted(value.items()))
+    return str(value)
+
+
+def _check_comparable(entries: list[tuple[Path, dict]]) -> None:
+    first_dir, first = entries[0]
+    for directory, summary in entries[1:]:
+        for field, what in MUST_MATCH:
+            a, b = first.get(field), summary.get(field)
+            if field == "task" and (a is None or b is None):
+                continue
+            if a != b:
+                raise RimbenchError(f"cannot rank {first_dir} with {directory}: different {what} "
+                                    f"({_short(field, a)} vs {_short(field, b)})")
+
+
+def _camera(summary: dict) -> str:
+    c = summary.get("camera") or {}
+    if not c:
+        return ""
+    tilt = c.get("tilt_deg")
+    return (f"{c.get('name')} {c.get('width')}x{c.get('height')} {c.get('hfov_deg')}deg"
+            + (f" tilt {tilt}" if tilt else ""))
+
+
+def _cell(stat: dict | None, digits: int) -> str:
+    if not stat:
+        return "-"
+    return f"{stat['mean']:.{digits}f} [{stat['ci_low']:.{digits}f}, {stat['ci_high']:.{digits}f}]"
+
+
+def _md(text) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None) -> str:
+    """Rank result directories by SPL then SR; write leaderboard.{md,csv,html} into `out`
+    (default: the current directory). Returns the Markdown."""
+    if not result_dirs:
+        raise RimbenchError("leaderboard needs at least one result directory")
+    entries = [(Path(d), load_summary(d)) for d in result_dirs]
+    _check_comparable(entries)
+    entries.sort(key=lambda e: (-e[1]["overall"]["spl"]["mean"],
+                                -e[1]["overall"]["success"]["mean"],
+                                str(e[1].get("policy", "")), str(e[0])))
+    categories = sorted({c for _, s in entries for c in (s.get("per_category") or {})})
+    rows = []
+    for rank, (directory, s) in enumerate(entries, start=1):
+        rows.append({"rank": rank, "policy": str(s.get("policy") or s.get("policy_spec") or "?"),
+                     "run": directory.name or str(directory), "path": str(directory),
+                     "camera": _camera(s), "seed": s.get("seed"), "episodes": s["episodes"],
+                     "summary": s})
+    first = entries[0][1]
+    title = (f"{first['benchmark']} / {first.get('split', '?')}: {first['episodes']} episodes "
+             f"(episode set v{first.get('episode_set_version', '?')}, "
+             f"sha256 {str(first.get('episode_set_hash', ''))[:12]})")
+
+    markdown = _markdown(title, rows, categories)
+    out = Path(out) if out is not None else Path.cwd()
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "leaderboard.md", markdown)
+    atomic_write_text(out / "leaderboard.csv", _csv(rows, categories))
+    atomic_write_text(out / "leaderboard.html", _html(title, rows, categories))
+    return markdown
+
+
+def _label(row: dict) -> str:
+    return f"{row['policy']} ({row['run']})"
+
+
+def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
+    lines = [f"# Leaderboard: {_md(title)}", "",
+             "Ranked by SPL, then SR; 95% bootstrap confidence intervals in brackets.", "",
+             "| Rank | Policy | Run | Camera | Episodes | "
+             + " | ".join(label for _, label, _ in COLUMNS) + " |",
+             "|---:|---|---|---|---:|" + "---:|" * len(COLUMNS)]
+    for r in rows:
+        o = r["summary"]["overall"]
+        lines.append(f"| {r['rank']} | {_md(r['policy'])} | {_md(r['run'])} | {_md(r['camera'])} | "
+                     f"{r['episodes']} | "
+                     + " | ".join(_cell(o.get(k), d) for k, _, d in COLUMNS) + " |")
+    lines += ["", "## Per category (SR / SPL)", "",
+              "| Category | Episodes | " + " | ".join(_md(_label(r)) for r in rows) + " |",
+              "|---|---:|" + "---:|" * len(rows)]
+    for category in categories:
+        cells, count = [], None
+        for r in rows:
+            stats = (r["summary"].get("per_category") or {}).get(category)
+            if stats is None:
+                cells.append("-")
+                continue
+            count = stats["success"].get("n", count)
+            cells.append(f"{stats['success']['mean']:.3f} / {stats['spl']['mean']:.3f}")
+        lines.append(f"| {_md(category)} | {count if count is not None else '-'} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _csv(rows: list[dict], categories: list[str]) -> str:
+    header = ["rank", "policy", "run", "path", "camera", "seed", "episodes"]
+    for key, _, _ in COLUMNS:
+        name = CSV_NAMES[key]
+        header += [name, f"{name}_ci_low", f"{name}_ci_high"]
+    for category in categories:
+        header += [f"{category}_n", f"{category}_sr", f"{category}_spl"]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for r in rows:
+        o = r["summary"]["overall"]
+        line = [r["rank"], r["policy"], r["run"], r["path"], r["camera"], r["seed"],
+                r["episodes"]]
+        for key, _, _ in COLUMNS:
+            stat = o.get(key) or {}
+            line += [stat.get("mean", ""), stat.get("ci_low", ""), stat.get("ci_high", "")]
+        for category in categories:
+            stats = (r["summary"].get("per_category") or {}).get(category)
+            if stats is None:
+                line += ["", "", ""]
+            else:
+                line += [stats["success"].get("n", ""), stats["success"]["mean"],
+                         stats["spl"]["mean"]]
+        writer.writerow(line)
+    return buffer.getvalue()
+
+
+_STYLE = """body{font-family:system-ui,sans-serif;margin:2em;color:#222}
+table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:4px 8px}
+th{background:#f0f0f0}td.n{text-align:right;font-variant-numeric:tabular-nums}
+tr:nth-child(even) td{background:#fafafa}small{color:#666}"""
+
+
+def _html(title: str, rows: list[dict], categories: list[str]) -> str:
+    e = html.escape
+
+    def stat_cell(stat, digits):
+        if not stat:
+            return '<td class="n">-</td>'
+        return (f'<td class="n">{stat["mean"]:.{digits}f} <small>[{stat["ci_low"]:.{digits}f}, '
+                f'{stat["ci_high"]:.{digits}f}]</small></td>')
+
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             f"<title>Leaderboard: {e(title)}</title><style>{_STYLE}</style></head><body>",
+             f"<h1>Leaderboard</h1><p>{e(title)}. Ranked by SPL, then SR; 95% bootstrap "
+             f"confidence intervals in brackets.</p>",
+             "<table><thead><tr><th>Rank</th><th>Policy</th><th>Run</th><th>Camera</th>"
+             "<th>Episodes</th>" + "".join(f"<th>{e(label)}</th>" for _, label, _ in COLUMNS)
+             + "</tr></thead><tbody>"]
+    for r in rows:
+        o = r["summary"]["overall"]
+        parts.append(f'<tr><td class="n">{r["rank"]}</td><td>{e(r["policy"])}</td>'
+                     f'<td title="{e(r["path"])}">{e(r["run"])}</td><td>{e(r["camera"])}</td>'
+                     f'<td class="n">{r["episodes"]}</td>'
+                     + "".join(stat_cell(o.get(k), d) for k, _, d in COLUMNS) + "</tr>")
+    parts.append("</tbody></table><h2>Per category (SR / SPL)</h2><table><thead><tr>"
+                 "<th>Category</th>" + "".join(f"<th>{e(_label(r))}</th>" for r in rows)
+                 + "</tr></thead><tbody>")
+    for category in categories:
+        cells = []
+        for r in rows:
+            stats = (r["summary"].get("per_category") or {}).get(category)
+            cells.append('<td class="n">-</td>' if stats is None else
+                         f'<td class="n">{stats["success"]["mean"]:.3f} / '
+                         f'{stats["spl"]["mean"]:.3f} <small>(n={stats["success"].get("n", "?")})'
+                         f'</small></td>')
+        parts.append(f"<tr><td>{e(category)}</td>{''.join(cells)}</tr>")
+    parts.append("</tbody></table></body></html>")
+    return "\n".join(parts) + "\n"

@@ -1,0 +1,135 @@
+"""leaderboard(): ranking, the three output files, refusing results that do not compare."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from rimbench.errors import RimbenchError
+from rimbench.tasks.evaluation import summarize, summary_markdown
+from rimbench.tasks.leaderboard import leaderboard, load_summary
+
+HASH = "ab" * 32
+CATEGORIES = ("bed", "chair")
+
+
+def run_info(policy: str, **changes) -> dict:
+    info = {"benchmark": "objectnav-habitat", "task": {"max_steps": 500}, "split": "val",
+            "episode_set_version": "1", "episode_set_hash": HASH, "policy": policy,
+            "policy_spec": policy, "camera": {"name": "habitat", "width": 160, "height": 120,
+                                              "hfov_deg": 79.0, "tilt_deg": 0.0},
+            "seed": 0, "rimbench_version": "0.1.0", "started_at": "2026-01-01T00:00:00+00:00"}
+    info.update(changes)
+    return info
+
+
+def make_results(directory: Path, policy: str, success, spl, summary: bool = True,
+                 **changes) -> Path:
+    """A result directory as evaluate() leaves it; without summary.json if summary=False."""
+    directory.mkdir(parents=True)
+    info = run_info(policy, **changes)
+    records = []
+    for i, (s, p) in enumerate(zip(success, spl)):
+        records.append({"episode_id": str(i), "episode_index": i, "scene_id": "scene",
+                        "object_category": CATEGORIES[i % 2], "success": float(s),
+                        "spl": float(p), "soft_spl": float(p) / 2 + 0.2,
+                        "distance_to_goal": 0.05 if s else 2.0 + i,
+                        "oracle_success": float(s), "path_length": 5.0, "steps": 40.0,
+                        "collisions": 1.0, "geodesic_distance": 4.0, "trajectory": [[0, 0]],
+                        "actions": [0], "wall_time_s": 0.1})
+    (directory / "run.json").write_text(json.dumps(info))
+    (directory / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    if summary:
+        s = summarize(records, info)
+        (directory / "summary.json").write_text(json.dumps(s))
+        (directory / "summary.md").write_text(summary_markdown(s))
+    return directory
+
+
+@pytest.fixture
+def three(tmp_path):
+    # SPL 0.5 / SR 0.5, SPL 0.7 / SR 0.75, SPL 0.5 / SR 0.75: ranked b, c, a
+    a = make_results(tmp_path / "a", "random", [1, 0, 1, 0], [0.6, 0, 1.4, 0])
+    b = make_results(tmp_path / "b", "rim", [1, 1, 1, 0], [0.7, 0.7, 1.4, 0.0])
+    c = make_results(tmp_path / "c", "oracle", [1, 1, 1, 0], [0.5, 0.5, 1.0, 0.0],
+                     summary=False)
+    return a, b, c
+
+
+def test_ranks_by_spl_then_sr_and_writes_md_csv_html(tmp_path, three):
+    a, b, c = three
+    out = tmp_path / "board"
+    markdown = leaderboard([a, b, c], out=out)
+    assert (out / "leaderboard.md").read_text() == markdown
+    table = [line for line in markdown.splitlines() if line.startswith("| ") and
+             line.split("|")[1].strip().isdigit()]
+    assert [line.split("|")[2].strip() for line in table] == ["rim", "oracle", "random"]
+    assert "[" in table[0] and "SoftSPL" in markdown and "DTG (m)" in markdown
+    assert "| bed |" in markdown and "| chair |" in markdown
+
+    rows = list(csv.DictReader((out / "leaderboard.csv").read_text().splitlines()))
+    assert [r["policy"] for r in rows] == ["rim", "oracle", "random"]
+    assert [int(r["rank"]) for r in rows] == [1, 2, 3]
+    assert float(rows[0]["spl"]) == pytest.approx(0.7)
+    assert float(rows[1]["sr"]) == pytest.approx(0.75)
+    for r in rows:
+        assert float(r["spl_ci_low"]) <= float(r["spl"]) <= float(r["spl_ci_high"])
+        assert r["episodes"] == "4" and r["bed_n"] == "2"
+    assert float(rows[2]["chair_sr"]) == 0.0 and float(rows[2]["bed_spl"]) == pytest.approx(1.0)
+
+    page = (out / "leaderboard.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and page.count("<table>") == 2
+    assert page.index("rim") < page.index("oracle") < page.index("random")
+    assert "<script" not in page and "http" not in page   # self-contained
+
+
+def test_summary_recomputed_from_episodes_when_missing(three):
+    a, b, c = three
+    assert not (c / "summary.json").exists()
+    summary = load_summary(c)
+    assert summary["episodes"] == 4
+    assert summary["overall"]["spl"]["mean"] == pytest.approx(0.5)
+    assert set(summary["per_category"]) == set(CATEGORIES) and summary["policy"] == "oracle"
+    assert summary["overall"]["success"]["ci_low"] <= 0.75 <= summary["overall"]["success"]["ci_high"]
+
+
+def test_default_out_is_the_current_directory(tmp_path, three, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    leaderboard([three[0]])
+    for name in ("leaderboard.md", "leaderboard.csv", "leaderboard.html"):
+        assert (tmp_path / name).is_file()
+
+
+@pytest.mark.parametrize("changes, what", [
+    ({"benchmark": "objectnav-tiago"}, "benchmarks"),
+    ({"episode_set_version": "2"}, "episode-set versions"),
+    ({"episode_set_hash": "cd" * 32}, "episode sets"),
+    ({"split": "test"}, "splits"),
+])
+def test_refuses_results_that_do_not_compare(tmp_path, three, changes, what):
+    a = three[0]
+    other = make_results(tmp_path / "other", "rim", [1, 0, 0, 1], [0.2, 0, 0, 0.3], **changes)
+    with pytest.raises(RimbenchError) as err:
+        leaderboard([a, other], out=tmp_path / "board")
+    message = str(err.value)
+    assert "\n" not in message and str(a) in message and str(other) in message
+    assert what in message
+    assert not (tmp_path / "board" / "leaderboard.md").exists()
+
+
+def test_refuses_a_different_episode_subset(tmp_path, three):
+    a = three[0]
+    fewer = make_results(tmp_path / "fewer", "rim", [1, 0, 1], [0.5, 0, 0.5])
+    with pytest.raises(RimbenchError, match=r"episode subsets \(4 vs 3\)"):
+        leaderboard([a, fewer], out=tmp_path)
+
+
+def test_not_a_result_directory(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RimbenchError, match="not an evaluate output directory"):
+        leaderboard([tmp_path / "empty"], out=tmp_path)
+    with pytest.raises(RimbenchError, match="at least one"):
+        leaderboard([], out=tmp_path)
