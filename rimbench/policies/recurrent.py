@@ -1,0 +1,63 @@
+"""The recurrent-state baseline (reference card section 2): memory is a 2-layer GRU state.
+
+o_t (the shared observation token, no step embedding) -> GRU(d, d, 2 layers) -> Linear(d, A).
+State (2, B, d). Trained with L_AP only (the auxiliary terms of `loss` are zero).
+Padded steps (mask False) leave the state unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from rimbench.policies.models import ModelConfig, ObservationEncoder, combine_losses
+
+GRU_LAYERS = 2
+STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
+
+
+class GRUPolicyNet(nn.Module):
+    kind = "gru"
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        c = self.config = config
+        self.encoder = ObservationEncoder(c)
+        self.gru = nn.GRU(c.d_model, c.d_model, num_layers=GRU_LAYERS, batch_first=True,
+                          dropout=c.dropout)
+        self.action_head = nn.Linear(c.d_model, c.num_actions)
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        p = self.action_head.weight
+        return p.new_zeros(GRU_LAYERS, batch, self.config.d_model)
+
+    def reset_state(self, state: torch.Tensor, index: int) -> torch.Tensor:
+        state = state.clone()
+        state[:, index] = 0.0
+        return state
+
+    def forward_window(self, batch: dict, state: torch.Tensor | None = None, aux: bool = True) -> dict:
+        B, T = batch["rgb"].shape[:2]
+        mask = batch.get("mask")
+        h = self.initial_state(B) if state is None else state
+        token, _ = self.encoder(batch)
+        if mask is None or bool(mask.all()):
+            y, h = self.gru(token, h)
+        else:   # keep the state of padded steps
+            mask = mask.bool()
+            ys = []
+            for i in range(T):
+                yi, hn = self.gru(token[:, i:i + 1], h)
+                h = torch.where(mask[:, i][None, :, None], hn, h)
+                ys.append(yi)
+            y = torch.cat(ys, 1)
+        return {"logits": self.action_head(y), "state": h}
+
+    def step(self, obs_t: dict, state: torch.Tensor):
+        batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
+        batch["objectgoal"] = obs_t["objectgoal"]
+        out = self.forward_window(batch, state, aux=False)
+        return out["logits"][:, 0], out["state"]
+
+    def loss(self, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
+        return combine_losses(self.config, batch, outputs)

@@ -1,0 +1,386 @@
+"""RIM and baselines: masks, map recursion, losses, step/window equivalence, checkpoints."""
+
+import dataclasses
+
+import pytest
+import torch
+
+from rimbench.errors import RimbenchError
+from rimbench.policies.episodic import EpisodicTransformer
+from rimbench.policies.models import (
+    CONFIGS,
+    CollisionMask,
+    action_accuracy,
+    count_parameters,
+    inflection_coefficient,
+    inflection_weights,
+    load_checkpoint,
+    make_model,
+    masked_argmax,
+    save_checkpoint,
+)
+from rimbench.policies.recurrent import GRUPolicyNet
+from rimbench.policies.rim import RIM
+
+TINY = CONFIGS["tiny"]
+KINDS = ("rim", "gru", "episodic")
+
+
+def make_batch(cfg, B=2, T=6, seed=0, actions=None):
+    g = torch.Generator().manual_seed(seed)
+    if actions is None:
+        actions = torch.randint(0, cfg.num_actions, (B, T), generator=g)
+    prev = torch.cat([torch.full((B, 1), cfg.num_actions), actions[:, :-1]], 1)
+    M, C = cfg.map_cells, cfg.num_categories
+    return {
+        "rgb": torch.randn(B, T, cfg.rgb_dim, generator=g),
+        "depth": torch.randn(B, T, cfg.depth_dim, generator=g),
+        "gps": torch.randn(B, T, 2, generator=g),
+        "compass": torch.rand(B, T, 1, generator=g) * 6.28 - 3.14,
+        "objectgoal": torch.randint(0, C, (B,), generator=g),
+        "prev_action": prev,
+        "step": torch.arange(T).expand(B, T).clone(),
+        "action": actions,
+        "weight": inflection_weights(actions, 2.0),
+        "mask": torch.ones(B, T, dtype=torch.bool),
+        "map_target": torch.rand(B, T, 2, M, M, generator=g),
+        "sem_presence": (torch.rand(B, T, C, generator=g) > 0.5).float(),
+        "sem_area": torch.rand(B, T, C, generator=g) * 0.1,
+    }
+
+
+def step_obs(batch, t):
+    keys = ("rgb", "depth", "gps", "compass", "prev_action", "step")
+    obs = {k: batch[k][:, t] for k in keys}
+    obs["objectgoal"] = batch["objectgoal"]
+    return obs
+
+
+def rim_layer_inputs(model, B=2, seed=0):
+    """Tokens/positions/mask of one RIM update with a query: (x, pos, mask)."""
+    g = torch.Generator().manual_seed(seed)
+    n, d = model.cells, model.config.d_model
+    x = torch.randn(B, n + 2, d, generator=g)
+    pos = torch.randn(B, n + 2, d, generator=g)
+    return x, pos, model._attention_mask(True, x.device)
+
+
+# --------------------------------------------------------------------------- attention mask
+
+@pytest.mark.parametrize("layers", [1, 2])
+def test_query_cannot_influence_map_and_observation(layers):
+    torch.manual_seed(0)
+    model = RIM(dataclasses.replace(TINY, layers=layers)).eval()
+    x, pos, mask = rim_layer_inputs(model)
+    n = model.cells
+    y = model.transformer(x, pos, mask)
+    x2, pos2 = x.clone(), pos.clone()
+    x2[:, n + 1] += 5.0 * torch.randn_like(x2[:, n + 1])
+    pos2[:, n + 1] -= 3.0
+    y2 = model.transformer(x2, pos2, mask)
+    assert torch.equal(y[:, : n + 1], y2[:, : n + 1])
+    assert not torch.equal(y[:, n + 1], y2[:, n + 1])
+
+
+def test_query_reads_map_not_current_observation():
+    torch.manual_seed(0)
+    model = RIM(TINY).eval()   # one layer: the query sees exactly M_{t-1} and itself
+    x, pos, mask = rim_layer_inputs(model)
+    n = model.cells
+    y = model.transformer(x, pos, mask)
+    x_obs = x.clone()
+    x_obs[:, n] += torch.randn_like(x_obs[:, n])
+    y_obs = model.transformer(x_obs, pos, mask)
+    assert torch.equal(y[:, n + 1], y_obs[:, n + 1])
+    assert not torch.equal(y[:, :n], y_obs[:, :n])      # the map did read the observation
+    x_map = x.clone()
+    x_map[:, 0] += torch.randn_like(x_map[:, 0])
+    y_map = model.transformer(x_map, pos, mask)
+    assert not torch.allclose(y[:, n + 1], y_map[:, n + 1])
+
+
+def test_vp_query_does_not_change_logits_or_map():
+    torch.manual_seed(0)
+    model = RIM(TINY).eval()
+    batch = make_batch(TINY)
+    with_q = model.forward_window(batch, aux=True)
+    without = model.forward_window(batch, aux=False)
+    # different token counts -> different matmul shapes: equal up to rounding
+    assert torch.allclose(with_q["logits"], without["logits"], atol=1e-6)
+    assert torch.allclose(with_q["state"], without["state"], atol=1e-6)
+    assert with_q["vp_pred"].shape == (2, 6, TINY.rgb_dim)
+    assert torch.allclose(with_q["vp_pred"].norm(dim=-1), torch.ones(2, 6), atol=1e-5)
+    t = torch.arange(6)
+    assert bool((with_q["vp_target"] >= 0).all())
+    assert bool((with_q["vp_target"] < torch.clamp(t + TINY.vp_horizon, max=6)).all())
+
+
+# --------------------------------------------------------------------------- map recursion
+
+def test_map_is_carried_across_steps():
+    torch.manual_seed(0)
+    model = RIM(TINY).eval()
+    batch = make_batch(TINY, T=5)
+    with torch.no_grad():
+        out = model.forward_window({k: (v[:, :4] if v.dim() > 1 else v) for k, v in batch.items()})
+        carried, _ = model.step(step_obs(batch, 4), out["state"])
+        reset, _ = model.step(step_obs(batch, 4), model.initial_state(2))
+    assert not torch.allclose(torch.softmax(carried, -1), torch.softmax(reset, -1), atol=1e-4)
+    init = model.initial_state(1)[0]
+    assert init.shape == (9, TINY.d_model)
+    assert not torch.allclose(init[0], init[4])   # cells differ by their coordinates
+    s = model.reset_state(out["state"], 1)
+    assert torch.equal(s[1], init) and torch.equal(s[0], out["state"][0])
+
+
+def test_padded_steps_keep_the_map():
+    torch.manual_seed(0)
+    model = RIM(TINY).eval()
+    batch = make_batch(TINY, T=6)
+    short = {k: (v[:, :4] if v.dim() > 1 else v) for k, v in batch.items()}
+    padded = dict(batch)
+    padded["mask"] = torch.tensor([[True] * 4 + [False] * 2] * 2)
+    with torch.no_grad():
+        a = model.forward_window(short)["state"]
+        b = model.forward_window(padded)["state"]
+    assert torch.allclose(a, b, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- inflection weights
+
+def test_inflection_weights_hand_count():
+    acts = [1, 1, 2, 2, 2, 1, 0]
+    # step 0 compares with stop(0): 1 != 0 -> inflection; then 2 (t=2), 1 (t=5), 0 (t=6)
+    w = inflection_weights(acts, 3.5)
+    assert w.tolist() == [3.5, 1.0, 3.5, 1.0, 1.0, 3.5, 3.5]
+    assert inflection_weights([0, 0, 3], 2.0).tolist() == [1.0, 1.0, 2.0]
+    batched = inflection_weights(torch.tensor([acts, acts]), 3.5)
+    assert batched.shape == (2, 7) and batched[1].tolist() == w.tolist()
+    # coefficient = total actions / inflections: (7 + 3) / (4 + 1)
+    assert inflection_coefficient([acts, [0, 0, 3]]) == pytest.approx(10 / 5)
+    with pytest.raises(RimbenchError):
+        inflection_coefficient([[0, 0]])
+
+
+def test_loss_terms_and_weighting():
+    torch.manual_seed(0)
+    model = RIM(TINY)
+    batch = make_batch(TINY)
+    out = model.forward_window(batch)
+    losses = model.loss(batch, out)
+    assert set(losses) == {"total", "action", "visual", "map", "semantic"}
+    for k in ("visual", "map", "semantic"):
+        assert float(losses[k].detach()) > 0
+    expect = losses["action"] + TINY.aux_weight * (losses["visual"] + losses["map"] + losses["semantic"])
+    assert torch.allclose(losses["total"], expect)
+    losses["total"].backward()
+    # aux terms off: total == action
+    cfg = dataclasses.replace(TINY, aux_visual=False, aux_map=False, aux_semantic=False)
+    m2 = RIM(cfg)
+    l2 = m2.loss(batch, m2.forward_window(batch))
+    assert torch.equal(l2["total"], l2["action"]) and float(l2["visual"]) == 0.0
+    # per-episode weighted mean: hand computation
+    logits = torch.randn(1, 3, 6)
+    acts = torch.tensor([[1, 2, 3]])
+    w = torch.tensor([[1.0, 3.0, 1.0]])
+    m = torch.tensor([[True, True, False]])
+    from rimbench.policies.models import action_loss
+    ce = torch.nn.functional.cross_entropy(logits[0], acts[0], reduction="none")
+    assert torch.allclose(action_loss(logits, acts, w, m), (ce[0] + 3 * ce[1]) / 4)
+
+
+# --------------------------------------------------------------------------- overfitting
+
+def synthetic_demos(cfg, n=4, T=10, seed=1):
+    batch = make_batch(cfg, B=n, T=T, seed=seed,
+                       actions=torch.zeros(n, T, dtype=torch.long))
+    # actions depend on the features and the goal
+    score = batch["rgb"][..., :6] + batch["depth"][..., :6] + torch.nn.functional.one_hot(
+        batch["objectgoal"] % 6, 6).unsqueeze(1).float()
+    actions = score.argmax(-1)
+    batch["action"] = actions
+    batch["prev_action"] = torch.cat([torch.full((n, 1), cfg.num_actions), actions[:, :-1]], 1)
+    batch["weight"] = inflection_weights(actions, inflection_coefficient(actions.tolist()))
+    return batch
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_tiny_model_overfits_demos(kind):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, dropout=0.0)
+    model = make_model(kind, cfg)
+    batch = synthetic_demos(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3, weight_decay=0.01)
+    for i in range(300):
+        out = model.forward_window(batch)
+        loss = model.loss(batch, out)["total"]
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        if i % 50 == 49:
+            model.eval()
+            with torch.no_grad():
+                acc = action_accuracy(model.forward_window(batch, aux=False)["logits"],
+                                      batch["action"], batch["mask"])
+            model.train()
+            if acc == 1.0:
+                break
+    assert acc >= 0.975, acc
+
+
+# --------------------------------------------------------------------------- step == window
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_window_matches_stepping(kind):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, layers=2)
+    model = make_model(kind, cfg).eval()
+    batch = make_batch(cfg, T=7)
+    with torch.no_grad():
+        win = model.forward_window(batch)
+        state = model.initial_state(2)
+        steps = []
+        for t in range(7):
+            logits, state = model.step(step_obs(batch, t), state)
+            steps.append(logits)
+    assert torch.allclose(win["logits"], torch.stack(steps, 1), atol=1e-5)
+    # the window can continue from a state
+    with torch.no_grad():
+        first = {k: (v[:, :3] if v.dim() > 1 else v) for k, v in batch.items()}
+        rest = {k: (v[:, 3:] if v.dim() > 1 else v) for k, v in batch.items()}
+        a = model.forward_window(first)
+        b = model.forward_window(rest, a["state"])
+    assert torch.allclose(b["logits"], win["logits"][:, 3:], atol=1e-5)
+
+
+def test_episodic_is_causal():
+    torch.manual_seed(0)
+    model = EpisodicTransformer(dataclasses.replace(TINY, layers=2)).eval()
+    batch = make_batch(TINY, T=8)
+    changed = {k: v.clone() for k, v in batch.items()}
+    for k in ("rgb", "depth", "gps", "compass"):
+        changed[k][:, 5:] = torch.randn_like(changed[k][:, 5:])
+    with torch.no_grad():
+        a = model.forward_window(batch)["logits"]
+        b = model.forward_window(changed)["logits"]
+    assert torch.allclose(a[:, :5], b[:, :5], atol=1e-6)
+    assert not torch.allclose(a[:, 5:], b[:, 5:])
+    # history grows with the steps
+    state = model.initial_state(2)
+    with torch.no_grad():
+        for t in range(3):
+            _, state = model.step(step_obs(batch, t), state)
+    assert state[0].shape == (2, 3, TINY.d_model)
+
+
+def test_agent_pose_ablation_zeroes_pose_slots():
+    model = RIM(dataclasses.replace(TINY, agent_pose=False)).eval()
+    batch = make_batch(TINY)
+    token, pose = model.encoder(batch)
+    assert torch.equal(pose, torch.zeros_like(pose))
+    assert torch.equal(token[..., model.encoder.pose_slice], torch.zeros_like(token[..., model.encoder.pose_slice]))
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_checkpoint_round_trip(tmp_path, kind):
+    torch.manual_seed(0)
+    model = make_model(kind, TINY).eval()
+    path = tmp_path / f"{kind}.safetensors"
+    save_checkpoint(path, model, TINY, {"epoch": 3})
+    loaded = load_checkpoint(path, kind)
+    assert loaded.checkpoint_extra == {"epoch": 3}
+    batch = make_batch(TINY)
+    with torch.no_grad():
+        assert torch.equal(model.forward_window(batch, aux=False)["logits"],
+                           loaded.forward_window(batch, aux=False)["logits"])
+
+
+def test_checkpoint_errors(tmp_path):
+    model = RIM(TINY)
+    path = tmp_path / "rim.safetensors"
+    save_checkpoint(path, model, TINY, {})
+    cases = []
+    with pytest.raises(RimbenchError) as e:
+        load_checkpoint(path, "gru")
+    cases.append(e)
+    with pytest.raises(RimbenchError) as e:
+        load_checkpoint(path, "rim", expected_config=dataclasses.replace(TINY, map_h=5))
+    cases.append(e)
+    with pytest.raises(RimbenchError) as e:   # missing/unexpected keys
+        load_checkpoint(path, into=RIM(dataclasses.replace(TINY, aux_map=False)))
+    cases.append(e)
+    with pytest.raises(RimbenchError) as e:   # shape mismatch
+        load_checkpoint(path, into=RIM(dataclasses.replace(TINY, map_cells=4)))
+    cases.append(e)
+    with pytest.raises(RimbenchError) as e:
+        load_checkpoint(path, into=GRUPolicyNet(TINY))
+    cases.append(e)
+    raw = path.read_bytes()
+    for i, bad in enumerate([raw[: len(raw) // 2], b"garbage" * 10, b""]):
+        p = tmp_path / f"bad{i}.safetensors"
+        p.write_bytes(bad)
+        with pytest.raises(RimbenchError) as e:
+            load_checkpoint(p, "rim")
+        cases.append(e)
+    with pytest.raises(RimbenchError) as e:
+        load_checkpoint(tmp_path / "missing.safetensors", "rim")
+    cases.append(e)
+    for e in cases:
+        msg = str(e.value)
+        assert msg and "\n" not in msg, msg
+
+
+# --------------------------------------------------------------------------- inference helpers
+
+def test_masked_argmax():
+    logits = torch.tensor([0.1, 3.0, 2.0, 1.0, -1.0, -2.0])
+    assert masked_argmax(logits, set()) == 1
+    assert masked_argmax(logits, {1}) == 2
+    assert masked_argmax(logits, {1, 2}) == 3
+    assert masked_argmax(logits, set(range(6))) == 1     # everything blocked: plain argmax
+    batch = torch.stack([logits, logits.flip(0)])
+    assert masked_argmax(batch, {1}).tolist() == [2, 4]
+    assert masked_argmax(batch, [{1}, {0}]).tolist() == [2, 4]
+
+
+def test_collision_mask_rule():
+    logits = torch.tensor([0.0, 3.0, 2.0, 1.0, -1.0, -2.0])
+    cm = CollisionMask(2)
+    assert cm.choose(0, logits) == 1
+    assert cm.record(0, moved=False) is True             # blocked forward -> next best
+    assert cm.choose(0, logits) == 2
+    assert cm.record(0, moved=False) is True             # masks accumulate
+    assert cm.choose(0, logits) == 3
+    assert cm.blocked[0] == {1, 2}
+    assert cm.record(0, moved=True) is False             # a successful move resets
+    assert cm.blocked[0] == set() and cm.choose(0, logits) == 1
+    assert cm.blocked[1] == set()                        # slots are independent
+    stop_first = torch.tensor([5.0, 1, 0, 0, 0, 0])
+    assert cm.choose(1, stop_first) == 0
+    assert cm.record(1, moved=False) is False            # stop never collides
+    cm.record(0, moved=False)
+    cm.reset(0)
+    assert cm.blocked[0] == set()
+    assert CollisionMask.pose_changed((0, 0, 0), (0, 0, 0)) is False
+    assert CollisionMask.pose_changed((0, 0, 0), (0.25, 0, 0)) is True
+    assert CollisionMask.pose_changed((0, 0, 3.14159), (0, 0, -3.14159), tol=1e-3) is False
+
+
+# --------------------------------------------------------------------------- configs
+
+def test_paper_config_and_parameter_counts():
+    p = CONFIGS["paper"]
+    assert (p.d_model, p.layers, p.heads, p.ffn, p.map_h, p.map_w) == (512, 4, 8, 2048, 3, 3)
+    assert (p.depth_width, p.rgb_width, p.small_width) == (128, 256, 32)
+    model = RIM(p)
+    n = count_parameters(model)
+    assert len(model.transformer.layers) == 4
+    assert model.transformer.layers[0].ff[0].out_features == 2048
+    assert model.transformer.layers[0].heads == 8
+    print(f"RIM paper parameters: {n}")
+    assert 10_000_000 < n < 30_000_000
+    with pytest.raises(RimbenchError):
+        dataclasses.replace(p, d_model=500)
