@@ -229,7 +229,7 @@ class FloorPlanConfig:
     cell: float = 0.5
     wall_thickness: float = 0.12
     wall_height_range: tuple[float, float] = (2.5, 3.0)
-    door_width_range: tuple[float, float] = (0.9, 1.1)
+    door_width_range: tuple[float, float] = (1.0, 1.2)
     open_connection_prob: float = 0.6
     max_extent: float = 30.0
     room_specs: tuple = DEFAULT_ROOM_SPECS
@@ -1241,7 +1241,7 @@ def _build_walls(face_runs, openings, rooms_mat, H, t):
     return walls
 
 
-_LEAF_PASSAGE = 0.8  # free depth kept beyond a 90-degree leaf (TIAGo is 0.54 m wide)
+_LEAF_PASSAGE = 1.0  # free depth beyond a 90-degree leaf: TIAGo (0.54 m wide) needs ~0.2 m to spare in 0.25 m steps
 
 
 def _place_leaves(rng, openings, grid, face_runs, walls, c, t, door_height, clearance):

@@ -29,6 +29,8 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 import rimbench  # noqa: F401  (GL backend before mujoco users)
 from rimbench.errors import RimbenchError
@@ -42,9 +44,10 @@ from rimbench.sim.contact import (COLLISION_GROUP, WORLD_CONAFFINITY, WORLD_CONT
                                   WORLD_VISUAL_GROUP)
 
 GENERATOR_VERSION = "1"
+SCENE_NAME = "house"         # the scene's mjcf model name: its namespace inside a World
 VIEW_RADIUS = 1.0            # m from an object's footprint: Habitat's view-point radius
 GRID_RESOLUTION = 0.05       # m per navigability cell
-MIN_PASSAGE = 0.2            # m: narrower free bands for the robot's centre are closed
+MIN_PASSAGE = 0.1            # m: narrower free bands for the robot's centre are closed
 FLOOR_BAND = 0.05            # obstacles are what reaches between this height and the robot's
 CEILING_GROUP = 2            # rendered; hidden in top-down views
 DOOR_RGBA = (0.55, 0.38, 0.22, 1.0)
@@ -119,15 +122,19 @@ class House:
         """The house alone, compiled (for navigability and inspection)."""
         return mujoco.MjModel.from_xml_string(self.xml, self.assets)
 
-    def object_of_geom(self, model: mujoco.MjModel, prefix: str = "") -> np.ndarray:
-        """geom id -> instance id (-1 for the building) for a model containing this house."""
-        lookup = np.full(model.ngeom, -1, dtype=np.int32)
+    def object_of_geom(self, model: mujoco.MjModel, attached: bool = False) -> np.ndarray:
+        """geom id -> instance id (-1 for the building) for this house's own model, or for a
+        World it is attached to (its names then carry the SCENE_NAME namespace).
+
+        Every geom of an object's body counts, its visual parts and its collision pieces.
+        """
+        prefix = f"{SCENE_NAME}/" if attached else ""
+        body_owner = np.full(model.nbody, -1, dtype=np.int32)
         for obj in self.objects:
-            for name in obj.geoms:
-                geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, prefix + name)
-                if geom >= 0:
-                    lookup[geom] = obj.instance_id
-        return lookup
+            geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, prefix + obj.geoms[0])
+            if geom >= 0 and model.geom_bodyid[geom] > 0:
+                body_owner[model.geom_bodyid[geom]] = obj.instance_id
+        return body_owner[model.geom_bodyid]
 
     # -- navigability --------------------------------------------------------------------
     def occupancy(self, height: float) -> OccupancyGrid:
@@ -148,21 +155,32 @@ class House:
         """
         key = (round(radius, 3), round(height, 3))
         if key not in self._navmeshes:
-            nav = navigation_mesh(self.occupancy(height), radius)
-            cells = max(1, round(MIN_PASSAGE / 2 / nav.grid.resolution))
-            disk = np.hypot(*np.mgrid[-cells:cells + 1, -cells:cells + 1]) <= cells
-            free = ndimage.binary_opening(nav.navigable & self._inside(nav.grid), structure=disk)
-            self._navmeshes[key] = NavigationMesh(grid=nav.grid, radius=radius,
-                                                  navigable=free).largest_component()
+            self._navmeshes[key] = self._navigable(self.occupancy(height), radius)
         return self._navmeshes[key]
+
+    def _free(self, grid: OccupancyGrid, radius: float) -> np.ndarray:
+        """Cells the robot's centre may occupy: inside the rooms, slivers removed."""
+        nav = navigation_mesh(grid, radius)
+        cells = max(1, round(MIN_PASSAGE / 2 / grid.resolution))
+        disk = np.hypot(*np.mgrid[-cells:cells + 1, -cells:cells + 1]) <= cells
+        return ndimage.binary_opening(nav.navigable & self._inside(grid), structure=disk)
+
+    def _navigable(self, grid: OccupancyGrid, radius: float) -> NavigationMesh:
+        return NavigationMesh(grid=grid, radius=radius,
+                              navigable=self._free(grid, radius)).largest_component()
+
+    def room_mask(self, grid: OccupancyGrid, room: RoomInfo) -> np.ndarray:
+        mask = np.zeros(grid.occupied.shape, dtype=np.uint8)
+        poly = (np.asarray(room.polygon) - np.asarray(grid.origin)) / grid.resolution - 0.5
+        cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
+        return mask.astype(bool)
 
     def _inside(self, grid: OccupancyGrid) -> np.ndarray:
         """Cells whose centre lies in some room polygon."""
-        mask = np.zeros(grid.occupied.shape, dtype=np.uint8)
+        inside = np.zeros(grid.occupied.shape, dtype=bool)
         for room in self.rooms:
-            poly = (np.asarray(room.polygon) - np.asarray(grid.origin)) / grid.resolution - 0.5
-            cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
-        return mask.astype(bool)
+            inside |= self.room_mask(grid, room)
+        return inside
 
     def goals(self, category: str) -> list[ObjectInstance]:
         return [o for o in self.objects if o.category == category]
@@ -311,7 +329,7 @@ def _scene_mjcf(plan: FloorPlan, placed: tuple[PlacedObject, ...], model_name: s
     return root, tuple(objects)
 
 
-def _plain_xml(root: mjcf.RootElement) -> str:
+def plain_xml(root: mjcf.RootElement) -> str:
     """The scene's XML without dm_control's root default class, so it parses back as is."""
     xml = root.to_xml_string(precision=8)
     xml = re.sub(r"\s*<default>\s*<default class=\"/\"/>\s*</default>", "", xml, count=1)
@@ -329,32 +347,124 @@ def _unreachable(house: House, reach) -> set[int]:
     return bad
 
 
+def _cut_off_rooms(house: House, reach) -> list[tuple[float, float, RoomInfo]]:
+    """(radius, height, room) for every room some embodiment cannot enter."""
+    cut = []
+    for _, radius, height in reach:
+        nav = house.navmesh(radius, height)
+        for room in house.rooms:
+            if not (nav.navigable & house.room_mask(nav.grid, room)).any():
+                cut.append((radius, height, room))
+    return cut
+
+
+def _blockers(house: House, radius: float, height: float, room: RoomInfo) -> set[int]:
+    """The fewest objects whose removal lets the robot into a cut-off room.
+
+    Dijkstra over the building's navigable cells (no furniture) from the reachable region
+    to the room, where a cell costs 1 plus a large penalty for every object whose inflated
+    footprint covers it; the objects on the cheapest path are the ones sealing the way.
+    """
+    grid = house.occupancy(height)
+    owner = house.object_of_geom(house.model)
+    band = (FLOOR_BAND, height)
+
+    def occupied(include) -> np.ndarray:
+        return occupancy_from_model(house.model, band, resolution=grid.resolution,
+                                    bounds=grid.extent, include=include).occupied
+
+    building = house._navigable(OccupancyGrid(grid.origin, grid.resolution,
+                                              occupied(lambda g: owner[g] < 0)), radius)
+    blocked = building.navigable & ~house._free(grid, radius)   # taken by furniture
+    target = building.navigable & house.room_mask(grid, room)
+    covers = {}
+    for obj in house.objects:   # cells an object takes from the robot's centre
+        if obj.bbox_min[2] >= height:
+            continue
+        footprint = occupied(lambda g, i=obj.instance_id: owner[g] == i)
+        if footprint.any():
+            # inflated a little beyond the radius, so slivers it leaves count as its own
+            reach = radius + MIN_PASSAGE + grid.resolution
+            covers[obj.instance_id] = ndimage.distance_transform_edt(~footprint) * grid.resolution <= reach
+    cost = np.where(building.navigable, np.where(blocked, 1000.0, 1.0), np.inf)
+    rows, cols = cost.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
+    u = np.concatenate([index[:, :-1].ravel(), index[:, 1:].ravel(),
+                        index[:-1, :].ravel(), index[1:, :].ravel()])
+    v = np.concatenate([index[:, 1:].ravel(), index[:, :-1].ravel(),
+                        index[1:, :].ravel(), index[:-1, :].ravel()])
+    weight = cost.ravel()[v]
+    keep = np.isfinite(weight) & np.isfinite(cost.ravel()[u])
+    graph = csr_matrix((weight[keep], (u[keep], v[keep])), shape=(rows * cols, rows * cols))
+    sources = index[house.navmesh(radius, height).navigable & building.navigable]
+    if not len(sources) or not target.any():
+        return set()
+    distance, predecessors, _ = dijkstra(graph, indices=sources, min_only=True,
+                                         return_predecessors=True)
+    goal = index[target][np.argmin(distance[index[target]])]
+    if not np.isfinite(distance[goal]):
+        return set()
+    blocking, node = set(), goal
+    while node >= 0:
+        r, c = divmod(int(node), cols)
+        if blocked[r, c]:
+            blocking |= {i for i, cover in covers.items() if cover[r, c]}
+        node = predecessors[node]
+    return blocking
+
+
 def scene_id_for_seed(seed: int) -> str:
     return f"rimbench-v{GENERATOR_VERSION}/house_{seed:06d}"
+
+
+def _house(seed: int, plan: FloorPlan, placed) -> House:
+    root, objects = _scene_mjcf(plan, placed, SCENE_NAME)
+    rooms = tuple(RoomInfo(r.room_id, r.room_type, tuple(map(tuple, r.polygon)))
+                  for r in plan.rooms)
+    return House(scene_id_for_seed(seed), seed, rooms, objects, plain_xml(root),
+                 dict(root.get_assets()), float(plan.wall_height))
+
+
+def _connected_floorplan(seed: int, config: HouseConfig, attempts: int = 8) -> FloorPlan:
+    """The seed's floor plan, or the first of a fixed sequence of re-draws in which every
+    room can be entered by every embodiment before any furniture is placed."""
+    for attempt in range(attempts):
+        plan_seed = seed if attempt == 0 else int(np.random.default_rng([seed, attempt]).integers(2**31))
+        plan = generate_floorplan(plan_seed, config.floorplan)
+        if not _cut_off_rooms(_house(seed, plan, ()), config.reach):
+            return plan
+    raise RimbenchError(f"house {seed}: no floor plan in {attempts} draws lets every robot "
+                        f"into every room")
 
 
 def generate_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
     """Build the house of a seed (deterministic); no caching, see `load_house`."""
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise RimbenchError(f"house seed must be a non-negative integer, got {seed!r}")
-    plan = generate_floorplan(int(seed), config.floorplan)
+    plan = _connected_floorplan(int(seed), config)
     placed = place_furniture(plan, int(seed), config.placement)
     removed: set[int] = set()
-    for _ in range(4):
+    for _ in range(12):
         kept = tuple(p for p in placed if p.instance_id not in removed
                      and p.support not in removed)
-        root, objects = _scene_mjcf(plan, kept, "house")
-        xml = _plain_xml(root)
-        assets = {name: data for name, data in root.get_assets().items()}
-        rooms = tuple(RoomInfo(r.room_id, r.room_type, tuple(map(tuple, r.polygon)))
-                      for r in plan.rooms)
-        house = House(scene_id_for_seed(int(seed)), int(seed), rooms, objects, xml, assets,
-                      float(plan.wall_height))
+        house = _house(int(seed), plan, kept)
+        # Every room must be enterable by every embodiment; furniture that seals a doorway
+        # goes first, then labelled objects that still have no view point.
+        cut = _cut_off_rooms(house, config.reach)
+        if cut:
+            radius, height, room = cut[0]
+            blockers = _blockers(house, radius, height, room)
+            if not blockers:
+                raise RimbenchError(f"house {seed}: the {room.room_type} (room {room.room_id}) "
+                                    f"cannot be entered by a robot of radius {radius} m")
+            removed |= blockers
+            continue
         bad = _unreachable(house, config.reach)
         if not bad:
             return house
         removed |= bad
-    raise RimbenchError(f"house {seed}: objects {sorted(bad)} stay unreachable")
+    raise RimbenchError(f"house {seed}: rooms or objects stay unreachable after removing "
+                        f"{len(removed)} objects")
 
 
 # -- cache ----------------------------------------------------------------------------------
@@ -419,7 +529,11 @@ def read_house(directory: Path) -> House:
 
 
 def load_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
-    """The house of a seed from the cache, building and caching it on a miss."""
+    """The house of a seed from the cache, building and caching it on a miss.
+
+    Only houses of the default config are cached (their scene ids name just the seed)."""
+    if config != HouseConfig():
+        return generate_house(seed, config)
     directory = house_dir(scene_id_for_seed(int(seed)))
     if (directory / "house.json").is_file():
         try:

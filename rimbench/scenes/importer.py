@@ -99,7 +99,8 @@ import rimbench  # noqa: F401  (GL backend before mujoco users)
 from rimbench.errors import RimbenchError
 from rimbench.scenes.categories import category_id
 from rimbench.scenes.convex import DecompositionParams, convex_parts
-from rimbench.scenes.house import CEILING_GROUP, House, ObjectInstance, RoomInfo, _plain_xml
+from rimbench.scenes.house import (CEILING_GROUP, SCENE_NAME, House, ObjectInstance, RoomInfo,
+                                   plain_xml)
 from rimbench.sim.contact import (COLLISION_GROUP, WORLD_CONAFFINITY, WORLD_CONTYPE,
                                   WORLD_VISUAL_GROUP)
 
@@ -691,7 +692,7 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
         rooms = (RoomInfo(0, "room", (_r((x0, y0)), _r((x1, y0)), _r((x1, y1)), _r((x0, y1)))),)
 
     # -- MJCF: building -----------------------------------------------------------------------
-    root = mjcf.RootElement(model="house")
+    root = mjcf.RootElement(model=SCENE_NAME)
     building_pieces = [(p.vertices, p.faces[owner[k] < 0], p.face_rgba[owner[k] < 0])
                        for k, p in enumerate(parts) if (owner[k] < 0).any()]
     _add_visuals(root, root.worldbody, "building", building_pieces, np.zeros(3), 0.5 * wall_height)
@@ -750,7 +751,7 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
             bbox_min=_r(bbox_min), bbox_max=_r(bbox_max),
             footprint=tuple(_r(p) for p in footprint), geoms=tuple(geoms)))
 
-    xml = _plain_xml(root)
+    xml = plain_xml(root)
     assets = dict(root.get_assets())
     house = House(scene_id or _default_scene_id(mesh_path, mesh_bytes, label_bytes), None, rooms,
                   tuple(objects), xml, assets, wall_height, source="import")

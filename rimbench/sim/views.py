@@ -93,7 +93,7 @@ def house_sheet(house, embodiment: Embodiment, camera: CameraSpec, out: Path, vi
     rng = np.random.default_rng(seed)
     labelled = [o for o in house.objects if o.category is not None]
     chosen = [labelled[i] for i in rng.permutation(len(labelled))[:views]]
-    geom_object = house.object_of_geom(world.model, prefix="house/")
+    geom_object = house.object_of_geom(world.model, attached=True)
     panels, poses = [], []
     for obj in chosen:
         cells = np.argwhere(view_region(nav, obj.footprint, radius=2.5))

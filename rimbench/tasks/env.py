@@ -115,7 +115,7 @@ class ObjectNavEnv(gym.Env):
         self.world = World(self.camera, embodiment=self.embodiment, scene=house.mjcf_model())
         self.renderer = Renderer(self.world.model, self.camera.width, self.camera.height)
         self.nav = house.navmesh(self.embodiment.radius, self.embodiment.height)
-        geom_object = house.object_of_geom(self.world.model, prefix="house/")
+        geom_object = house.object_of_geom(self.world.model, attached=True)
         category_of_object = np.full(max([o.instance_id for o in house.objects] + [0]) + 2, -1,
                                      dtype=np.int32)
         ids = {c: i for i, c in enumerate(self.categories)}

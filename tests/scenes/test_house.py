@@ -37,13 +37,15 @@ def test_bad_seed_is_one_line():
         generate_house(-3)
 
 
-def test_every_labelled_object_of_the_val_split_is_reachable_by_both_robots():
+def test_every_room_and_labelled_object_of_the_val_split_is_reachable_by_both_robots():
     categories = set()
     for seed in split_seeds("val"):
         house = load_house(seed)
         assert house.objects, seed
         for name, radius, height in EMBODIMENTS:
             nav = house.navmesh(radius, height)
+            for room in house.rooms:   # every room can be entered
+                assert (nav.navigable & house.room_mask(nav.grid, room)).any(), (seed, name, room)
             for obj in house.objects:
                 if obj.category is not None:
                     assert view_region(nav, obj.footprint).any(), (seed, name, obj.kind)
