@@ -9,6 +9,7 @@ mjr_readPixels of the same world model (no env logic at all), all in the same ru
 from __future__ import annotations
 
 import argparse
+import functools
 import tempfile
 import time
 
@@ -61,8 +62,10 @@ def main() -> None:
     raw = args.steps / (time.perf_counter() - start)
     env.close()
 
-    vec = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV_ID, benchmark=benchmark.name,
-                                                      split="val", episodes=str(path))] * 2)
+    # "spawn": forked workers would inherit this process's GL context and hang.
+    make = functools.partial(gym.make, ENV_ID, benchmark=benchmark.name, split="val",
+                             episodes=str(path))
+    vec = gym.vector.AsyncVectorEnv([make, make], context="spawn")
     vec.reset(seed=0)
     start = time.perf_counter()
     for action in actions[: args.steps // 2]:

@@ -359,11 +359,12 @@ def _cut_off_rooms(house: House, reach) -> list[tuple[float, float, RoomInfo]]:
 
 
 def _blockers(house: House, radius: float, height: float, room: RoomInfo) -> set[int]:
-    """The fewest objects whose removal lets the robot into a cut-off room.
+    """Objects whose removal lets the robot into a cut-off room.
 
     Dijkstra over the building's navigable cells (no furniture) from the reachable region
-    to the room, where a cell costs 1 plus a large penalty for every object whose inflated
-    footprint covers it; the objects on the cheapest path are the ones sealing the way.
+    to the room, where a cell the furniture takes costs 1000 and a free one 1: the objects
+    whose (slightly over-)inflated footprints cover the cheapest path's taken cells are the
+    ones sealing the way.
     """
     grid = house.occupancy(height)
     owner = house.object_of_geom(house.model)
@@ -385,7 +386,8 @@ def _blockers(house: House, radius: float, height: float, room: RoomInfo) -> set
         if footprint.any():
             # inflated a little beyond the radius, so slivers it leaves count as its own
             reach = radius + MIN_PASSAGE + grid.resolution
-            covers[obj.instance_id] = ndimage.distance_transform_edt(~footprint) * grid.resolution <= reach
+            distance = ndimage.distance_transform_edt(~footprint) * grid.resolution
+            covers[obj.instance_id] = distance <= reach
     cost = np.where(building.navigable, np.where(blocked, 1000.0, 1.0), np.inf)
     rows, cols = cost.shape
     index = np.arange(rows * cols).reshape(rows, cols)

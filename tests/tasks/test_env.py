@@ -173,3 +173,19 @@ def test_corrupt_episode_file_is_one_line(tmp_path):
     bad.write_bytes(b"not gzip")
     with pytest.raises(RimbenchError, match="corrupt episode file"):
         EpisodeSet.load(bad)
+
+
+@pytest.mark.parametrize("name", ["objectnav-tiago", "objectnav-habitat"])
+def test_oracle_on_the_committed_val_episodes(name):
+    """The shipped val set is consistent with the houses this code builds, and solvable."""
+    env = ObjectNavEnv(name, "val", expert=True)
+    results = []
+    for index in range(4):
+        obs, _ = env.reset(options={"episode_index": index})
+        for _ in range(500):
+            obs, _, terminated, truncated, info = env.step(int(obs["expert_action"][0]))
+            if terminated or truncated:
+                break
+        results.append(info["success"])
+    assert np.mean(results) >= 0.98
+    env.close()
