@@ -26,7 +26,7 @@ def main() -> None:
     args = parser.parse_args()
 
     from rimbench.tasks.benchmark import get_benchmark
-    from rimbench.tasks.env import ENV_ID, ObjectNavEnv
+    from rimbench.tasks.env import ObjectNavEnv
     from rimbench.tasks.episodes import generate_episode_set
 
     benchmark = get_benchmark(args.benchmark)
@@ -63,7 +63,7 @@ def main() -> None:
     env.close()
 
     # "spawn": forked workers would inherit this process's GL context and hang.
-    make = functools.partial(gym.make, ENV_ID, benchmark=benchmark.name, split="val",
+    make = functools.partial(ObjectNavEnv, benchmark=benchmark.name, split="val",
                              episodes=str(path))
     vec = gym.vector.AsyncVectorEnv([make, make], context="spawn")
     vec.reset(seed=0)
