@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from rimbench.policies.models import (
+    STEP_KEYS,
     ModelConfig,
     ObservationEncoder,
     PositionalEncoder,
@@ -24,7 +25,6 @@ from rimbench.policies.models import (
     sinusoidal_embedding,
 )
 
-STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
 
 
 class EpisodicTransformer(nn.Module):

@@ -52,6 +52,9 @@ POSE_ACTIONS = (1, 2, 3)
 
 # ----------------------------------------------------------------------------- config
 
+# Per-step inputs every model reads (the goal is per episode).
+STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
+
 @dataclass(frozen=True)
 class ModelConfig:
     d_model: int = 512

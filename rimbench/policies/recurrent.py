@@ -10,10 +10,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rimbench.policies.models import ModelConfig, ObservationEncoder, combine_losses
+from rimbench.policies.models import STEP_KEYS, ModelConfig, ObservationEncoder, combine_losses
 
 GRU_LAYERS = 2
-STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
 
 
 class GRUPolicyNet(nn.Module):

@@ -36,6 +36,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rimbench.policies.models import (
+    STEP_KEYS,
     ExplicitMapHead,
     ModelConfig,
     ObservationEncoder,
@@ -45,7 +46,6 @@ from rimbench.policies.models import (
     sinusoidal_embedding,
 )
 
-STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
 
 
 def cell_coordinates(h: int, w: int) -> torch.Tensor:

@@ -184,17 +184,21 @@ class Collisions(Measure):
             self.value += 1.0
 
 
-class Success(Measure):
-    """1 if `stop` was called on this step with d_t < success_distance, else 0."""
-
-    name = "success"
-    depends_on = ("distance_to_goal",)
+class _WithinDistance(Measure):
+    """A measure judged against the success distance (to the nearest view point)."""
 
     def __init__(self, success_distance: float = DEFAULT_SUCCESS_DISTANCE) -> None:
         super().__init__()
         if not success_distance > 0.0:
             raise RimbenchError(f"success_distance must be > 0 m, got {success_distance!r}")
         self.success_distance = float(success_distance)
+
+
+class Success(_WithinDistance):
+    """1 if `stop` was called on this step with d_t < success_distance, else 0."""
+
+    name = "success"
+    depends_on = ("distance_to_goal",)
 
     def reset(self, state: StepState, measures: dict[str, float]) -> None:
         self.update(state, measures)
@@ -204,17 +208,11 @@ class Success(Measure):
         self.value = 1.0 if (state.called_stop and reached) else 0.0
 
 
-class OracleSuccess(Measure):
+class OracleSuccess(_WithinDistance):
     """1 once d_t < success_distance at any step (reset included), whether or not it stops."""
 
     name = "oracle_success"
     depends_on = ("distance_to_goal",)
-
-    def __init__(self, success_distance: float = DEFAULT_SUCCESS_DISTANCE) -> None:
-        super().__init__()
-        if not success_distance > 0.0:
-            raise RimbenchError(f"success_distance must be > 0 m, got {success_distance!r}")
-        self.success_distance = float(success_distance)
 
     def reset(self, state: StepState, measures: dict[str, float]) -> None:
         self.value = 0.0
