@@ -44,12 +44,6 @@ def _gl_context(width: int, height: int):
     return context
 
 
-def configure_fast_rendering(model: mujoco.MjModel) -> None:
-    """Software-rasteriser-friendly settings: no shadow map, no multisampling."""
-    model.vis.quality.shadowsize = 0
-    model.vis.quality.offsamples = 0
-
-
 class Renderer:
     """Renders one model's cameras at a fixed size; reuse it, contexts are costly to create."""
 
@@ -61,6 +55,9 @@ class Renderer:
         self._gl = _gl_context(width, height)
         _current = self
         self._scene = mujoco.MjvScene(model, maxgeom=max_geom)
+        # Reflective floors make MuJoCo draw the scene again per mirror: on a software
+        # rasteriser that halves the frame rate of a furnished house, for a faint sheen.
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         if _REVERSED_Z:
             self._context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
