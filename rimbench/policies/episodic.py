@@ -17,17 +17,16 @@ import torch
 from torch import nn
 
 from rimbench.policies.models import (
-    STEP_KEYS,
+    PolicyNet,
     ModelConfig,
     ObservationEncoder,
     PositionalEncoder,
-    combine_losses,
     sinusoidal_embedding,
 )
 
 
 
-class EpisodicTransformer(nn.Module):
+class EpisodicTransformer(PolicyNet):
     kind = "episodic"
 
     def __init__(self, config: ModelConfig):
@@ -68,11 +67,3 @@ class EpisodicTransformer(nn.Module):
         y = self.transformer(x, p, allow)
         return {"logits": self.action_head(y[:, start:]), "state": (x, p, valid)}
 
-    def step(self, obs_t: dict, state):
-        batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
-        batch["objectgoal"] = obs_t["objectgoal"]
-        out = self.forward_window(batch, state, aux=False)
-        return out["logits"][:, 0], out["state"]
-
-    def loss(self, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
-        return combine_losses(self.config, batch, outputs)

@@ -591,3 +591,17 @@ def detach_state(state):
     if isinstance(state, (tuple, list)):
         return type(state)(detach_state(s) for s in state)
     return state
+
+
+class PolicyNet(nn.Module):
+    """What the three models share: one inference step through forward_window, the loss."""
+
+    def step(self, obs_t: dict, state):
+        """One inference step: obs_t holds the step keys without T; -> (logits (B, A), state)."""
+        batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
+        batch["objectgoal"] = obs_t["objectgoal"]
+        out = self.forward_window(batch, state, aux=False)
+        return out["logits"][:, 0], out["state"]
+
+    def loss(self, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
+        return combine_losses(self.config, batch, outputs)

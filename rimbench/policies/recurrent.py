@@ -10,12 +10,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rimbench.policies.models import STEP_KEYS, ModelConfig, ObservationEncoder, combine_losses
+from rimbench.policies.models import ModelConfig, ObservationEncoder, PolicyNet
 
 GRU_LAYERS = 2
 
 
-class GRUPolicyNet(nn.Module):
+class GRUPolicyNet(PolicyNet):
     kind = "gru"
 
     def __init__(self, config: ModelConfig):
@@ -52,11 +52,3 @@ class GRUPolicyNet(nn.Module):
             y = torch.cat(ys, 1)
         return {"logits": self.action_head(y), "state": h}
 
-    def step(self, obs_t: dict, state: torch.Tensor):
-        batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
-        batch["objectgoal"] = obs_t["objectgoal"]
-        out = self.forward_window(batch, state, aux=False)
-        return out["logits"][:, 0], out["state"]
-
-    def loss(self, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
-        return combine_losses(self.config, batch, outputs)

@@ -36,13 +36,12 @@ import torch.nn.functional as F
 from torch import nn
 
 from rimbench.policies.models import (
-    STEP_KEYS,
+    PolicyNet,
     ExplicitMapHead,
     ModelConfig,
     ObservationEncoder,
     PositionalEncoder,
     SemanticHead,
-    combine_losses,
     sinusoidal_embedding,
 )
 
@@ -55,7 +54,7 @@ def cell_coordinates(h: int, w: int) -> torch.Tensor:
     return torch.stack([ii.flatten(), jj.flatten()], dim=-1)
 
 
-class RIM(nn.Module):
+class RIM(PolicyNet):
     kind = "rim"
 
     def __init__(self, config: ModelConfig):
@@ -153,12 +152,3 @@ class RIM(nn.Module):
                 out["sem_presence"], out["sem_area"] = self.sem_head(token[..., self.encoder.visual_slice])
         return out
 
-    def step(self, obs_t: dict, state: torch.Tensor):
-        """One inference step: obs_t holds the step keys without T; -> (logits (B, A), M_t)."""
-        batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
-        batch["objectgoal"] = obs_t["objectgoal"]
-        out = self.forward_window(batch, state, aux=False)
-        return out["logits"][:, 0], out["state"]
-
-    def loss(self, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
-        return combine_losses(self.config, batch, outputs)

@@ -1446,11 +1446,8 @@ def draw_structure(img: np.ndarray, plan: FloorPlan, px) -> None:
             cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
 
 
-def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
-    """Write a PNG: rooms coloured by type, walls black, doors orange (leaf brown), open
-    connections green, lights yellow dots, room labels."""
-    import cv2
-
+def plan_canvas(plan: FloorPlan, px_per_m: int):
+    """A white BGR image over the plan's bounds (0.5 m margin) and px(x, y) -> pixel."""
     (x0, y0), (x1, y1) = plan.bounds()
     pad = 0.5
     W = int(math.ceil((x1 - x0 + 2 * pad) * px_per_m))
@@ -1459,6 +1456,15 @@ def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
 
     def px(x, y):
         return (int(round((x - x0 + pad) * px_per_m)), int(round((y1 + pad - y) * px_per_m)))
+    return img, px
+
+
+def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
+    """Write a PNG: rooms coloured by type, walls black, doors orange (leaf brown), open
+    connections green, lights yellow dots, room labels."""
+    import cv2
+
+    img, px = plan_canvas(plan, px_per_m)
 
     for r in plan.rooms:
         pts = np.array([px(x, y) for x, y in r.polygon], np.int32)

@@ -1641,16 +1641,9 @@ def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
     thick bars, on-top objects outlined, labels with kind and instance id."""
     import cv2
 
-    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, draw_structure
+    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, draw_structure, plan_canvas
 
-    (x0, y0), (x1, y1) = plan.bounds()
-    pad = 0.5
-    W = int(math.ceil((x1 - x0 + 2 * pad) * px_per_m))
-    Hh = int(math.ceil((y1 - y0 + 2 * pad) * px_per_m))
-    img = np.full((Hh, W, 3), 255, np.uint8)
-
-    def px(x, y):
-        return (int(round((x - x0 + pad) * px_per_m)), int(round((y1 + pad - y) * px_per_m)))
+    img, px = plan_canvas(plan, px_per_m)
 
     def poly(pts):
         return np.array([px(float(a), float(b)) for a, b in pts], np.int32)
