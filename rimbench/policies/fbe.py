@@ -163,7 +163,7 @@ class FBEPolicy(Policy):
     name = "fbe"
     needs = frozenset({"semantic"})
 
-    def __init__(self, context: PolicyContext, cell_size: float = 0.05, map_size: float = 32.0,
+    def __init__(self, context: PolicyContext, cell_size: float = 0.05, map_size: float = 64.0,
                  obstacle_heights: tuple[float, float] = (0.1, 1.5),
                  robot_radius: float | None = None, stop_distance: float = 0.8,
                  approach_distance: float = 0.75, lookahead: float = 0.5,
@@ -549,6 +549,12 @@ class FBEPolicy(Policy):
         return Action.TURN_LEFT if angle > 0 else Action.TURN_RIGHT
 
     # -- planning ------------------------------------------------------------------------------
+    def frontier_score(self, slot: SlotMap, cell: tuple[int, int], path_cost: float) -> float:
+        """How good a frontier target is (lower is better): by default its path length (m)
+        from the robot, i.e. the nearest frontier wins. A hook for subclasses (the explore demo
+        expert adds a room prior); the hysteresis compares these scores."""
+        return path_cost
+
     def _window(self, slot: SlotMap, ai: int, aj: int):
         m = int(math.ceil(self.margin / self.res))
         i0, i1, j0, j1 = slot.bbox
@@ -628,18 +634,20 @@ class FBEPolicy(Policy):
             cells_ok, d_ok = cells[ok], d[ok]
             k = int(np.argmin(((cells_ok - centroid) ** 2).sum(axis=1)))
             rep, cost = (int(cells_ok[k, 0]) + i0, int(cells_ok[k, 1]) + j0), float(d_ok[k])
-            if best is None or cost < best[1]:
-                best = (rep, cost)
+            score = self.frontier_score(slot, rep, cost)
+            if best is None or score < best[2]:
+                best = (rep, cost, score)
             if slot.target is not None and current is None:
                 ti, tj = slot.target[0] - i0, slot.target[1] - j0
                 near = np.abs(cells_ok - [ti, tj]).max(axis=1) <= 4
                 if near.any():
-                    current = (slot.target, float(dist[ti // 2, tj // 2])
-                               if 0 <= ti < h and 0 <= tj < w else np.inf)
+                    d_cur = float(dist[ti // 2, tj // 2]) if 0 <= ti < h and 0 <= tj < w else np.inf
+                    current = (slot.target, d_cur, self.frontier_score(slot, slot.target, d_cur)
+                               if np.isfinite(d_cur) else np.inf)
         if best is None:
             slot.target = None
             return None
-        if current is not None and np.isfinite(current[1]) and current[1] <= best[1] + self.hysteresis:
+        if current is not None and np.isfinite(current[1]) and current[2] <= best[2] + self.hysteresis:
             chosen = current
         else:
             chosen = best

@@ -47,26 +47,26 @@ ROOM_TYPES = ("living_room", "kitchen", "dining_room", "bedroom", "bathroom", "o
 
 # Target areas (m^2) sampled uniformly per room; the corridor's area follows from its length.
 DEFAULT_AREA_RANGES = (
-    ("living_room", 16.0, 35.0),
-    ("kitchen", 8.0, 15.0),
-    ("dining_room", 9.0, 16.0),
-    ("bedroom", 9.0, 18.0),
-    ("bathroom", 4.0, 8.0),
-    ("office", 8.0, 12.0),
-    ("gym", 10.0, 20.0),
-    ("corridor", 4.0, 30.0),
+    ("living_room", 24.0, 48.0),
+    ("kitchen", 10.0, 20.0),
+    ("dining_room", 12.0, 22.0),
+    ("bedroom", 11.0, 24.0),
+    ("bathroom", 4.5, 10.0),
+    ("office", 9.0, 15.0),
+    ("gym", 14.0, 26.0),
+    ("corridor", 8.0, 45.0),
 )
 
 # Final areas outside these bounds make an attempt fail (growth overshoots its targets a bit).
 AREA_LIMITS = {
-    "living_room": (12.0, 52.0),
-    "kitchen": (6.0, 24.0),
-    "dining_room": (7.0, 25.0),
-    "bedroom": (7.0, 28.0),
-    "bathroom": (3.0, 12.0),
-    "office": (6.0, 19.0),
-    "gym": (8.0, 30.0),
-    "corridor": (3.0, 45.0),
+    "living_room": (16.0, 70.0),
+    "kitchen": (7.0, 30.0),
+    "dining_room": (8.0, 33.0),
+    "bedroom": (8.0, 36.0),
+    "bathroom": (3.0, 15.0),
+    "office": (6.0, 23.0),
+    "gym": (9.0, 38.0),
+    "corridor": (3.0, 68.0),
 }
 
 _L, _K, _D, _B, _T, _O, _G, _C = ROOM_TYPES
@@ -74,13 +74,13 @@ _L, _K, _D, _B, _T, _O, _G, _C = ROOM_TYPES
 # (weight, room types) like ProcTHOR's room specs.  Room ids follow the listed order.
 DEFAULT_ROOM_SPECS = (
     # 1 room (studios)
-    (1.4, (_L,)),
-    (0.9, (_B,)),
-    (0.5, (_K,)),
+    (0.7, (_L,)),
+    (0.4, (_B,)),
+    (0.3, (_K,)),
     # 2 rooms
-    (2.0, (_B, _T)),
-    (2.0, (_L, _K)),
-    (1.0, (_L, _T)),
+    (1.5, (_B, _T)),
+    (1.5, (_L, _K)),
+    (0.8, (_L, _T)),
     # 3 rooms
     (2.5, (_L, _K, _T)),
     (2.5, (_L, _B, _T)),
@@ -95,17 +95,17 @@ DEFAULT_ROOM_SPECS = (
     (1.0, (_L, _K, _B, _O, _T)),
     (0.8, (_L, _K, _B, _G, _T)),
     # 6 rooms
-    (2.0, (_L, _K, _D, _B, _B, _T)),
-    (2.0, (_L, _K, _B, _B, _T, _C)),
-    (1.0, (_L, _K, _B, _O, _T, _C)),
+    (3.0, (_L, _K, _D, _B, _B, _T)),
+    (3.0, (_L, _K, _B, _B, _T, _C)),
+    (1.5, (_L, _K, _B, _O, _T, _C)),
     # 7 rooms
-    (2.0, (_L, _K, _D, _B, _B, _T, _C)),
-    (1.0, (_L, _K, _B, _B, _B, _T, _C)),
-    (0.8, (_L, _K, _D, _B, _O, _T, _G)),
+    (3.0, (_L, _K, _D, _B, _B, _T, _C)),
+    (1.5, (_L, _K, _B, _B, _B, _T, _C)),
+    (1.2, (_L, _K, _D, _B, _O, _T, _G)),
     # 8 rooms
-    (2.0, (_L, _K, _D, _B, _B, _T, _T, _C)),
-    (1.0, (_L, _K, _D, _B, _B, _B, _T, _C)),
-    (1.0, (_L, _K, _B, _B, _O, _G, _T, _C)),
+    (3.0, (_L, _K, _D, _B, _B, _T, _T, _C)),
+    (1.5, (_L, _K, _D, _B, _B, _B, _T, _C)),
+    (1.5, (_L, _K, _B, _B, _O, _G, _T, _C)),
 )
 
 
