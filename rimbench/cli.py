@@ -243,9 +243,11 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
               help="episodes to use instead of the benchmark's own")
 @click.option("--plots", type=int, default=4, show_default=True, help="trajectory plots to draw")
 @click.option("--video", is_flag=True, help="also write MP4s of the camera beside the map")
+@click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+              help="rim/gru/episodic: a trained checkpoint instead of the shipped one")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, **camera):
+        video, checkpoint, **camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -260,7 +262,8 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                        benchmark.path.parent.name == "tasks" else str(benchmark.path),
                        split=split, episodes=episode_count, workers=workers,
                        camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
-                       plots=plots, video=video)
+                       plots=plots, video=video,
+                       policy_kwargs={"checkpoint": checkpoint} if checkpoint else None)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))
@@ -276,6 +279,113 @@ def leaderboard_command(result_dirs, out):
     from rimbench.tasks.leaderboard import leaderboard
 
     click.echo(leaderboard(list(result_dirs), out=out))
+
+
+@main.group()
+def demos():
+    """Expert demonstrations for behaviour cloning."""
+
+
+@demos.command("collect")
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
+@click.option("--split", default="train", show_default=True)
+@click.option("--episodes", type=int, default=600, show_default=True)
+@click.option("--expert", type=click.Choice(["shortest", "explore"]), default="explore", show_default=True)
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--per-house", type=int, default=10, show_default=True, help="episodes per house")
+@click.option("--encoder", default="small-cnn", show_default=True,
+              help="frozen encoder: small-cnn, FILE.safetensors or clip-rn50:WEIGHTS")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
+@user_errors
+def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, out):
+    """Collect expert demonstrations (resumable: re-run the same command to continue)."""
+    import shlex
+    import sys
+
+    from rimbench.training.demos import collect_demos, demo_summary
+
+    out = out or f"demos/{benchmark_name}-{split}-{expert}"
+    demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
+                             expert=expert, workers=workers, per_house=per_house, encoder=encoder,
+                             seed=seed, command="rimbench " + shlex.join(sys.argv[1:]))
+    click.echo(f"{out}: {demo_summary(demo_set)}")
+
+
+@main.group()
+def encoders():
+    """Frozen visual encoders."""
+
+
+@encoders.command("pretrain")
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
+@click.option("--houses", type=int, default=20, show_default=True, help="train-split houses to render")
+@click.option("--frames", type=int, default=8000, show_default=True)
+@click.option("--epochs", type=int, default=6, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False), default="baselines/encoders/small-cnn.safetensors",
+              show_default=True)
+@user_errors
+def encoders_pretrain(benchmark_name, houses, frames, epochs, seed, out):
+    """Train the small RGB and depth CNN encoders on train-split frames, then freeze them."""
+    import shlex
+    import sys
+
+    from rimbench.training.pretrain import pretrain_small_encoder
+
+    path = pretrain_small_encoder(out, benchmark=benchmark_name, houses=houses, frames=frames,
+                                  epochs=epochs, seed=seed,
+                                  provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
+    click.echo(f"wrote {path}")
+
+
+@main.command("train")
+@click.option("--policy", type=click.Choice(["rim", "gru", "episodic"]), required=True)
+@click.option("--config", "config_name", default="cpu-small", show_default=True,
+              help="training config: cpu-small, paper or tiny")
+@click.option("--demos", "demo_dir", default="demos/objectnav-tiago-train-explore", show_default=True,
+              type=click.Path(file_okay=False))
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="run folder (default runs/POLICY-CONFIG)")
+@click.option("--resume", is_flag=True, help="continue the run in --out")
+@click.option("--epochs", type=int, default=None, help="override the config's epochs")
+@click.option("--map-size", type=int, default=None, help="rim: h = w of the implicit map")
+@click.option("--no-map-positions", is_flag=True, help="rim: no cell positions in attention")
+@click.option("--no-agent-pose", is_flag=True, help="no gps/compass input")
+@click.option("--aux", default="all", show_default=True,
+              help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=int, default=None, help="torch CPU threads")
+@user_errors
+def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
+                  no_agent_pose, aux, seed, threads):
+    """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
+    import shlex
+    import sys
+
+    from rimbench.errors import RimbenchError
+    from rimbench.training.trainer import train
+
+    tasks = {"visual", "map", "semantic"}
+    chosen = tasks if aux == "all" else set() if aux == "none" else set(aux.split(","))
+    if not chosen <= tasks:
+        raise RimbenchError(f"--aux {aux!r}: expected all, none or a comma list of {', '.join(sorted(tasks))}")
+    model = {"aux_visual": "visual" in chosen, "aux_map": "map" in chosen,
+             "aux_semantic": "semantic" in chosen}
+    if map_size is not None:
+        model.update(map_h=map_size, map_w=map_size)
+    if no_map_positions:
+        model["map_positions"] = False
+    if no_agent_pose:
+        model["agent_pose"] = False
+    overrides = {"seed": seed}
+    if epochs is not None:
+        overrides["epochs"] = epochs
+    out = out or f"runs/{policy}-{config_name}"
+    best = train(policy, demo_dir, out, config=config_name, model_overrides=model, resume=resume,
+                 command="rimbench " + shlex.join(sys.argv[1:]), threads=threads, **overrides)
+    click.echo(f"best checkpoint: {best}")
 
 
 @main.group()

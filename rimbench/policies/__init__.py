@@ -21,6 +21,10 @@ from rimbench.policies.random import RandomPolicy
 register_policy("random", RandomPolicy)
 register_policy("oracle", OraclePolicy)
 register_policy("fbe", FBEPolicy)
+# torch-heavy: imported on first use
+register_policy("rim", "rimbench.policies.learned:RIMPolicy")
+register_policy("gru", "rimbench.policies.learned:GRUPolicy")
+register_policy("episodic", "rimbench.policies.learned:EpisodicPolicy")
 
 __all__ = ["NEEDS", "Policy", "PolicyContext", "make_policy", "policy_class", "policy_names",
            "policy_needs", "register_policy", "RandomPolicy", "OraclePolicy", "FBEPolicy"]

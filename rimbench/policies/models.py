@@ -596,6 +596,8 @@ def detach_state(state):
 class PolicyNet(nn.Module):
     """What the three models share: one inference step through forward_window, the loss."""
 
+    state_batch_dim = 0   # the batch dimension of the memory tensor(s) (the GRU's is 1)
+
     def step(self, obs_t: dict, state):
         """One inference step: obs_t holds the step keys without T; -> (logits (B, A), state)."""
         batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}

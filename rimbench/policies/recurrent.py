@@ -17,6 +17,7 @@ GRU_LAYERS = 2
 
 class GRUPolicyNet(PolicyNet):
     kind = "gru"
+    state_batch_dim = 1
 
     def __init__(self, config: ModelConfig):
         super().__init__()

@@ -1,0 +1,380 @@
+"""Expert demonstrations for behaviour cloning: collection, compact storage, loading.
+
+`collect_demos(out, ...)` runs an expert (rimbench.training.experts: "shortest" or
+"explore") through freshly sampled episodes of a split's houses, one house per job, and
+writes one shard per house under `out/shards/` plus `out/manifest.json`. Shards are written
+atomically when their house is done, so an interrupted collection resumes at the next house
+and never leaves a half-written file; the manifest names the configuration, and a resumed
+run with another configuration is refused.
+
+A shard (`house_<seed>.npz`) holds every step of its episodes, concatenated, with `offsets`
+(E + 1) into them. Step t pairs the observation before action t with action t:
+
+    action (int8), gps (2, f32), compass (f32, radians), tilt (f32, deg), collided (bool:
+    a blocked move_forward), position (2, f32, world) and yaw (f32) for plots,
+    rgb / depth: frozen-encoder features (float16), computed once here,
+    map: the egocentric 2 x 48 x 48 obstacle / explored target after integrating o_t
+         (np.packbits, 576 bytes),
+    presence: per-category presence bits (np.packbits), area: pixel fractions (float16),
+
+and `episodes_json` the per-episode record (id, scene, goal, success, spl, geodesic, steps).
+About 1.4 kB a step with the cpu-small encoder.
+
+`DemoSet(out)` loads a demo folder for training; `training_sequences()` drops the steps in
+which the agent collided (reference card: removed from the training data), re-numbering
+the remaining steps and their previous actions as the policy sees them at inference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rimbench.errors import RimbenchError
+from rimbench.io import atomic_write_bytes, atomic_write_text
+
+FORMAT = "rimbench-demos-1"
+MANIFEST = "manifest.json"
+MAP_CELLS, MAP_CELL_M = 48, 0.25
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What a demo folder holds; a resumed collection must match it exactly."""
+
+    benchmark: str = "objectnav-tiago"
+    split: str = "train"
+    expert: str = "explore"
+    per_house: int = 10
+    encoder: str = "small-cnn"         # load_encoder spec
+    encoder_fingerprint: str = ""
+    seed: int = 0
+    map_cells: int = MAP_CELLS
+    map_cell_m: float = MAP_CELL_M
+
+
+def git_revision() -> str:
+    """Short git revision of the source tree (with '+dirty' for local changes), or 'unknown'."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (rev + ("+dirty" if dirty else "")) if rev else "unknown"
+
+
+# ----------------------------------------------------------------------------- one house
+
+@dataclass(frozen=True)
+class _HouseJob:
+    config: DemoConfig
+    seed: int
+    count: int
+    shard: str
+
+
+def _collect_house(job: _HouseJob) -> dict:
+    """Run the expert through `count` new episodes of one house; write the shard. (A worker.)"""
+    import torch
+
+    torch.set_num_threads(1)
+    from rimbench.policies.base import PolicyContext
+    from rimbench.policies.encoders import load_encoder
+    from rimbench.policies.fbe import FBEPolicy
+    from rimbench.tasks.actions import Action
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.env import ObjectNavEnv
+    from rimbench.tasks.episodes import generate_episode_set
+    from rimbench.training.experts import make_expert
+    from rimbench.training.targets import egocentric_map, semantic_targets
+
+    cfg = job.config
+    bench = get_benchmark(cfg.benchmark)
+    encoder = load_encoder(cfg.encoder)
+    episode_set = generate_episode_set(bench, cfg.split, seeds=[job.seed], per_house=job.count,
+                                       progress=False)
+    env = ObjectNavEnv(bench, split=cfg.split, episodes=episode_set, semantic=True, expert=True)
+    context = PolicyContext.from_benchmark(bench)
+    # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
+    mapper = FBEPolicy(context)
+    expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed)
+    num_categories = len(bench.categories)
+    columns: dict[str, list] = {k: [] for k in ("action", "gps", "compass", "tilt", "collided", "position",
+                                                "yaw", "rgb", "depth", "map", "presence", "area")}
+    records, offsets = [], [0]
+    for index in range(len(episode_set.episodes)):
+        obs, info = env.reset(options={"episode_index": index})
+        expert.reset(env, obs)
+        goal = int(obs["objectgoal"][0])
+        mapper.reset(0, goal)
+        slot = mapper.slots[0]
+        rgbs, depths, steps = [], [], []
+        while True:
+            gps = obs["gps"].astype(np.float64)
+            theta = float(obs["compass"][0])
+            slot.tilt_deg = float(info["tilt_deg"])
+            mapper.integrate(slot, obs["depth"], None, gps, theta)
+            ego = egocentric_map(slot.obstacle, slot.explored, mapper.res, mapper.half, gps, theta,
+                                 cfg.map_cells, cfg.map_cell_m)
+            presence, area = semantic_targets(obs["semantic"], num_categories)
+            action = int(expert.act(env, obs))
+            before = env.pose
+            rgbs.append(obs["rgb"])
+            depths.append(obs["depth"])
+            steps.append((action, gps.astype(np.float32), theta, float(info["tilt_deg"]),
+                          np.asarray(before[:2], np.float32), before[2], ego, presence, area))
+            obs, _, terminated, truncated, info = env.step(action)
+            collided = action == Action.MOVE_FORWARD and env.pose == before
+            steps[-1] = steps[-1] + (collided,)
+            if terminated or truncated:
+                break
+        episode = env.episode
+        records.append({"episode_id": episode.episode_id, "scene_id": episode.scene_id,
+                        "object_category": episode.object_category, "objectgoal": goal,
+                        "success": float(info["success"]), "spl": float(info["spl"]),
+                        "geodesic_distance": float(episode.info.get("geodesic_distance", math.nan)),
+                        "steps": len(steps)})
+        rgb_feat, depth_feat = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
+        for k, (a, g, c, t, p, y, ego, pres, ar, col) in enumerate(steps):
+            columns["action"].append(a)
+            columns["gps"].append(g)
+            columns["compass"].append(c)
+            columns["tilt"].append(t)
+            columns["position"].append(p)
+            columns["yaw"].append(y)
+            columns["map"].append(np.packbits(ego.ravel()))
+            columns["presence"].append(np.packbits(pres))
+            columns["area"].append(ar)
+            columns["collided"].append(col)
+        columns["rgb"].append(rgb_feat.astype(np.float16))
+        columns["depth"].append(depth_feat.astype(np.float16))
+        offsets.append(offsets[-1] + len(steps))
+    env.close()
+    arrays = {
+        "action": np.asarray(columns["action"], np.int8),
+        "gps": np.asarray(columns["gps"], np.float32).reshape(-1, 2),
+        "compass": np.asarray(columns["compass"], np.float32),
+        "tilt": np.asarray(columns["tilt"], np.float32),
+        "collided": np.asarray(columns["collided"], bool),
+        "position": np.asarray(columns["position"], np.float32).reshape(-1, 2),
+        "yaw": np.asarray(columns["yaw"], np.float32),
+        "rgb": np.concatenate(columns["rgb"]) if columns["rgb"] else np.zeros((0, encoder.rgb_dim), np.float16),
+        "depth": np.concatenate(columns["depth"]) if columns["depth"] else np.zeros((0, encoder.depth_dim), np.float16),
+        "map": np.stack(columns["map"]) if columns["map"] else np.zeros((0, 2 * cfg.map_cells ** 2 // 8), np.uint8),
+        "presence": np.stack(columns["presence"]) if columns["presence"] else np.zeros((0, 3), np.uint8),
+        "area": np.asarray(columns["area"], np.float16).reshape(-1, num_categories),
+        "offsets": np.asarray(offsets, np.int64),
+        "episodes_json": np.frombuffer(json.dumps(records).encode(), np.uint8),
+    }
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(job.shard, buf.getvalue())
+    return {"seed": job.seed, "episodes": len(records), "steps": int(offsets[-1]),
+            "success": sum(r["success"] for r in records), "shard": Path(job.shard).name}
+
+
+# ----------------------------------------------------------------------------- collection
+
+def _read_manifest(out: Path) -> dict | None:
+    path = out / MANIFEST
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        assert data["format"] == FORMAT
+        return data
+    except Exception:   # noqa: BLE001 - any unreadable manifest
+        raise RimbenchError(f"{path}: not a rimbench demo manifest (delete the folder or pick another --out)") from None
+
+
+def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train", episodes: int = 100,
+                  expert: str = "explore", workers: int = 1, per_house: int = 10,
+                  encoder: str = "small-cnn", seed: int = 0, command: str | None = None,
+                  progress: bool = True) -> "DemoSet":
+    """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`."""
+    from tqdm import tqdm
+
+    from rimbench.policies.encoders import load_encoder
+    from rimbench.scenes.splits import split_seeds
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.training.experts import make_expert
+
+    if episodes < 1 or per_house < 1 or workers < 1:
+        raise RimbenchError(f"demos: episodes={episodes}, per_house={per_house} and workers={workers} "
+                            f"must be >= 1")
+    get_benchmark(benchmark)
+    make_expert(expert)                                   # a bad name fails before any work
+    seeds = list(split_seeds(split))
+    houses = math.ceil(episodes / per_house)
+    if houses > len(seeds):
+        raise RimbenchError(f"demos: {episodes} episodes at {per_house} per house need {houses} houses; "
+                            f"split '{split}' has {len(seeds)} (raise --per-house)")
+    enc = load_encoder(encoder)
+    config = DemoConfig(benchmark=benchmark, split=split, expert=expert, per_house=per_house,
+                        encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed)
+    out = Path(out)
+    manifest = _read_manifest(out)
+    if manifest is not None and manifest["config"] != dataclasses.asdict(config):
+        diff = [k for k, v in dataclasses.asdict(config).items() if manifest["config"].get(k) != v]
+        raise RimbenchError(f"{out}: holds demos with another {', '.join(diff)}; pick another --out")
+    done = {s["seed"]: s for s in (manifest or {}).get("shards", [])
+            if (out / "shards" / s["shard"]).is_file()}
+    jobs = []
+    for k, house_seed in enumerate(seeds[:houses]):
+        count = min(per_house, episodes - k * per_house)
+        if house_seed in done and done[house_seed]["episodes"] == count:
+            continue
+        done.pop(house_seed, None)
+        jobs.append(_HouseJob(config, house_seed, count, str(out / "shards" / f"house_{house_seed}.npz")))
+    (out / "shards").mkdir(parents=True, exist_ok=True)
+    manifest = {"format": FORMAT, "config": dataclasses.asdict(config),
+                "command": command or (manifest or {}).get("command", ""),
+                "git_revision": git_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
+
+    def record(summary: dict) -> None:
+        manifest["shards"] = sorted([s for s in manifest["shards"] if s["seed"] != summary["seed"]]
+                                    + [summary], key=lambda s: s["seed"])
+        atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
+
+    bar = tqdm(total=episodes, initial=sum(s["episodes"] for s in done.values()),
+               desc=f"demos {expert} {benchmark}/{split}", unit="episode", disable=not progress)
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                summary = _collect_house(job)
+                record(summary)
+                bar.update(summary["episodes"])
+        else:
+            import multiprocessing as mp
+
+            # spawn: workers start clean (no GL context or torch threads inherited)
+            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+                for summary in pool.imap_unordered(_collect_house, jobs):
+                    record(summary)
+                    bar.update(summary["episodes"])
+    finally:
+        bar.close()
+    demos = DemoSet(out)
+    manifest["stats"] = demos.stats()
+    atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
+    return demos
+
+
+# ----------------------------------------------------------------------------- loading
+
+@dataclass
+class DemoEpisode:
+    """One demonstration with collided steps kept (see `training_sequence`)."""
+
+    meta: dict
+    action: np.ndarray
+    gps: np.ndarray
+    compass: np.ndarray
+    collided: np.ndarray
+    rgb: np.ndarray
+    depth: np.ndarray
+    map_bits: np.ndarray
+    presence_bits: np.ndarray
+    area: np.ndarray
+    position: np.ndarray
+    yaw: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+    def keep(self) -> np.ndarray:
+        """Indices of the steps a policy trains on (collided steps removed)."""
+        return np.flatnonzero(~self.collided)
+
+
+class DemoSet:
+    """A demo folder loaded into memory (features stay float16 until batched)."""
+
+    def __init__(self, out):
+        self.root = Path(out)
+        manifest = _read_manifest(self.root)
+        if manifest is None:
+            raise RimbenchError(f"{self.root}: no {MANIFEST} (not a demo folder; collect with "
+                                f"`rimbench demos collect --out {self.root}`)")
+        self.manifest = manifest
+        self.config = DemoConfig(**manifest["config"])
+        self.episodes: list[DemoEpisode] = []
+        for shard in manifest["shards"]:
+            path = self.root / "shards" / shard["shard"]
+            try:
+                with np.load(path) as z:
+                    data = {k: z[k] for k in z.files}
+            except Exception as exc:   # noqa: BLE001
+                raise RimbenchError(f"{path}: unreadable demo shard ({type(exc).__name__}); "
+                                    f"delete it and re-run the collection to redo that house") from None
+            records = json.loads(bytes(data["episodes_json"]).decode())
+            off = data["offsets"]
+            for e, meta in enumerate(records):
+                s = slice(int(off[e]), int(off[e + 1]))
+                self.episodes.append(DemoEpisode(
+                    meta=meta, action=data["action"][s].astype(np.int64), gps=data["gps"][s],
+                    compass=data["compass"][s], collided=data["collided"][s], rgb=data["rgb"][s],
+                    depth=data["depth"][s], map_bits=data["map"][s], presence_bits=data["presence"][s],
+                    area=data["area"][s], position=data["position"][s], yaw=data["yaw"][s]))
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def num_categories(self) -> int:
+        return self.episodes[0].area.shape[1] if self.episodes else 21
+
+    def training_actions(self) -> list[np.ndarray]:
+        return [ep.action[ep.keep()] for ep in self.episodes if ep.meta["success"] > 0]
+
+    def stats(self) -> dict:
+        """Counts, success, path statistics and the inflection coefficient of the set."""
+        from rimbench.policies.models import inflection_coefficient
+
+        eps = self.episodes
+        steps = sum(len(e) for e in eps)
+        collided = sum(int(e.collided.sum()) for e in eps)
+        actions = self.training_actions()
+        coefficient = inflection_coefficient(actions) if actions and sum(map(len, actions)) else float("nan")
+        path = [float(np.linalg.norm(np.diff(e.position, axis=0), axis=1).sum()) for e in eps]
+        geo = [e.meta["geodesic_distance"] for e in eps]
+        ratio = [p / g for p, g in zip(path, geo) if g > 0]
+        houses = len({e.meta["scene_id"] for e in eps})
+        return {"episodes": len(eps), "houses": houses, "steps": steps, "collided_steps": collided,
+                "success": float(np.mean([e.meta["success"] for e in eps])) if eps else 0.0,
+                "mean_steps": steps / max(1, len(eps)),
+                "path_over_geodesic": float(np.mean(ratio)) if ratio else float("nan"),
+                "inflection_coefficient": round(float(coefficient), 4),
+                "size_mb": round(sum(p.stat().st_size for p in (self.root / "shards").glob("*.npz")) / 2 ** 20, 2)}
+
+    def inflection_coefficient(self) -> float:
+        return float(self.stats()["inflection_coefficient"])
+
+    def map_target(self, episode: DemoEpisode, index) -> np.ndarray:
+        """(len(index), 2, M, M) bool maps of the given steps."""
+        m = self.config.map_cells
+        bits = np.unpackbits(episode.map_bits[index], axis=-1)[:, : 2 * m * m]
+        return bits.reshape(-1, 2, m, m).astype(bool)
+
+    def presence(self, episode: DemoEpisode, index) -> np.ndarray:
+        c = episode.area.shape[1]
+        return np.unpackbits(episode.presence_bits[index], axis=-1)[:, :c].astype(bool)
+
+
+def demo_summary(demos: DemoSet) -> str:
+    s = demos.stats()
+    return (f"{s['episodes']} demos in {s['houses']} houses, {s['steps']} steps "
+            f"({s['collided_steps']} collided), success {s['success']:.3f}, "
+            f"{s['mean_steps']:.1f} steps per episode, path/geodesic {s['path_over_geodesic']:.2f}, "
+            f"inflection coefficient {s['inflection_coefficient']:.2f}, {s['size_mb']} MB")
+

@@ -1,0 +1,421 @@
+"""Behaviour cloning of rim / gru / episodic on a demo folder (reference card section 2).
+
+`train(policy, demos, out, config="cpu-small", ...)`:
+
+- Data: the successful demonstrations of `demos` (rimbench.training.demos.DemoSet), collided
+  steps removed; 5% of the houses (at least one) are held out for the validation loss.
+- Truncated BPTT: a batch of `batch` episodes (similar lengths, to pad little) is cut into
+  consecutive windows of `window` steps; each window is one optimiser step, and the memory
+  (RIM's map, the GRU state, the episodic history) is carried into the next window detached.
+- AdamW (lr, betas, weight decay of the card), linear warm-up then linear decay to 0,
+  gradient-norm clipping.
+- Loss: inflection-weighted L_AP + aux_weight * (enabled auxiliary losses); the inflection
+  coefficient is the demo set's own (total actions / inflections).
+- Output folder: `last.safetensors` (every epoch), `best.safetensors` (lowest val loss),
+  `trainer.safetensors` (optimiser + schedule + epoch, for `resume=True`), `log.csv`,
+  TensorBoard events under `tb/`, `train.json` (command, data size, git revision, config).
+  One torch thread unless `threads` says otherwise (see `train`).
+  Checkpoints are tensors + JSON (rimbench.policies.models.save_checkpoint): loading never
+  unpickles.
+
+Configs (`TRAIN_CONFIGS`) pair a ModelConfig name with optimisation settings: "paper" (the
+card's hyper-parameters, for a GPU), "cpu-small" (trains in well under an hour on 2 CPU
+cores) and "tiny" (tests). Ablation switches are ModelConfig overrides (`model_overrides`).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rimbench.errors import RimbenchError
+from rimbench.io import atomic_write_bytes, atomic_write_text
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    model: str = "paper"              # ModelConfig name (rimbench.policies.models.CONFIGS)
+    epochs: int = 25
+    batch: int = 32                   # episodes per batch
+    window: int = 200                 # TBPTT window (steps)
+    lr: float = 3e-4
+    betas: tuple[float, float] = (0.9, 0.98)
+    weight_decay: float = 0.01
+    warmup: int = 2500                # optimiser steps
+    clip: float = 5.0
+    val_fraction: float = 0.05
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["betas"] = list(self.betas)
+        return d
+
+
+TRAIN_CONFIGS = {
+    "paper": TrainConfig(),
+    "cpu-small": TrainConfig(model="cpu-small", epochs=12, batch=16, window=64, lr=1e-3, warmup=100),
+    "tiny": TrainConfig(model="tiny", epochs=40, batch=4, window=16, lr=1e-2, warmup=5, val_fraction=0.0),
+}
+
+
+def get_train_config(name: str, **overrides) -> TrainConfig:
+    if name not in TRAIN_CONFIGS:
+        raise RimbenchError(f"unknown training config {name!r}; known: {', '.join(TRAIN_CONFIGS)}")
+    return dataclasses.replace(TRAIN_CONFIGS[name], **overrides) if overrides else TRAIN_CONFIGS[name]
+
+
+# ----------------------------------------------------------------------------- batches
+
+@dataclass
+class Sequence:
+    """One training episode (collided steps removed), as model inputs."""
+
+    goal: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    gps: np.ndarray
+    compass: np.ndarray
+    action: np.ndarray
+    prev_action: np.ndarray
+    step: np.ndarray
+    weight: np.ndarray
+    map_target: np.ndarray | None
+    presence: np.ndarray
+    area: np.ndarray
+    scene_id: str
+
+    def __len__(self) -> int:
+        return len(self.action)
+
+
+def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool) -> list[Sequence]:
+    from rimbench.policies.models import inflection_weights
+
+    out = []
+    for ep in demos.episodes:
+        if ep.meta["success"] <= 0:
+            continue
+        keep = ep.keep()
+        if keep.size == 0:
+            continue
+        action = ep.action[keep]
+        prev = np.concatenate([[num_actions], action[:-1]])       # "none" at step 0
+        out.append(Sequence(
+            goal=int(ep.meta["objectgoal"]), rgb=ep.rgb[keep], depth=ep.depth[keep],
+            gps=ep.gps[keep], compass=ep.compass[keep], action=action, prev_action=prev,
+            step=np.arange(len(keep)),
+            weight=inflection_weights(torch.as_tensor(action), coefficient).numpy(),
+            map_target=demos.map_target(ep, keep) if with_map else None,
+            presence=demos.presence(ep, keep), area=ep.area[keep].astype(np.float32),
+            scene_id=ep.meta["scene_id"]))
+    return out
+
+
+def make_batch(seqs: list[Sequence], start: int, length: int) -> dict[str, torch.Tensor]:
+    """Steps [start, start + length) of each sequence, padded (mask False) to `length`."""
+    B = len(seqs)
+    f32 = torch.float32
+
+    def pad(get, shape, dtype, fill=0):
+        arr = np.full((B, length) + shape, fill, dtype=dtype)
+        for b, s in enumerate(seqs):
+            part = get(s)[start:start + length]
+            arr[b, : len(part)] = part
+        return torch.from_numpy(arr)
+
+    r, d = seqs[0].rgb.shape[1], seqs[0].depth.shape[1]
+    batch = {
+        "rgb": pad(lambda s: s.rgb, (r,), np.float32), "depth": pad(lambda s: s.depth, (d,), np.float32),
+        "gps": pad(lambda s: s.gps, (2,), np.float32),
+        "compass": pad(lambda s: s.compass[:, None], (1,), np.float32),
+        "prev_action": pad(lambda s: s.prev_action, (), np.int64),
+        "step": pad(lambda s: s.step, (), np.int64),
+        "action": pad(lambda s: s.action, (), np.int64),
+        "weight": pad(lambda s: s.weight, (), np.float32),
+        "mask": pad(lambda s: np.ones(len(s), bool), (), bool, False),
+        "objectgoal": torch.tensor([s.goal for s in seqs], dtype=torch.long),
+        "sem_presence": pad(lambda s: s.presence, (seqs[0].presence.shape[1],), np.float32),
+        "sem_area": pad(lambda s: s.area, (seqs[0].area.shape[1],), np.float32),
+    }
+    if seqs[0].map_target is not None:
+        m = seqs[0].map_target.shape[1:]
+        batch["map_target"] = pad(lambda s: s.map_target, m, np.float32)
+    batch["weight"] = batch["weight"].to(f32)
+    return batch
+
+
+def length_batches(seqs: list[Sequence], batch: int, rng: np.random.Generator) -> list[list[Sequence]]:
+    """Shuffled batches of episodes of similar length (sorted within random chunks)."""
+    order = rng.permutation(len(seqs))
+    chunk = batch * 8
+    batches = []
+    for c in range(0, len(order), chunk):
+        part = sorted(order[c:c + chunk], key=lambda i: len(seqs[i]))
+        batches += [[seqs[i] for i in part[k:k + batch]] for k in range(0, len(part), batch)]
+    rng.shuffle(batches)
+    return batches
+
+
+def windows(group: list[Sequence], window: int):
+    longest = max(len(s) for s in group)
+    return range(0, longest, window)
+
+
+# ----------------------------------------------------------------------------- loops
+
+def run_batch(model, group: list[Sequence], window: int, optimizer=None, scheduler=None,
+              clip: float = 5.0, generator: torch.Generator | None = None) -> dict[str, float]:
+    """One batch of episodes through all its TBPTT windows; optimises when given an optimizer.
+
+    Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"}.
+    """
+    from rimbench.policies.models import detach_state
+
+    sums: dict[str, float] = {}
+    state = None
+    for start in windows(group, window):
+        batch = make_batch(group, start, window)
+        kwargs = {"generator": generator} if model.kind == "rim" else {}
+        out = model.forward_window(batch, state, aux=True, **kwargs)
+        losses = model.loss(batch, out)
+        if optimizer is not None:
+            optimizer.zero_grad(set_to_none=True)
+            losses["total"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+            optimizer.step()
+            scheduler.step()
+        state = detach_state(out["state"])
+        n = int(batch["mask"].sum())
+        sums["n"] = sums.get("n", 0) + n
+        for k, v in losses.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach()) * n
+        ok = (out["logits"].argmax(-1) == batch["action"]) & batch["mask"]
+        sums["correct"] = sums.get("correct", 0.0) + float(ok.sum())
+    return sums
+
+
+def _means(sums: dict[str, float]) -> dict[str, float]:
+    n = max(1, sums.get("n", 0))
+    out = {k: v / n for k, v in sums.items() if k not in ("n", "correct")}
+    out["accuracy"] = sums.get("correct", 0.0) / n
+    return out
+
+
+def evaluate_loss(model, seqs: list[Sequence], config: TrainConfig) -> dict[str, float]:
+    model.eval()
+    total: dict[str, float] = {}
+    gen = torch.Generator().manual_seed(config.seed + 17)
+    with torch.no_grad():
+        for k in range(0, len(seqs), config.batch):
+            for key, v in run_batch(model, seqs[k:k + config.batch], config.window, generator=gen).items():
+                total[key] = total.get(key, 0.0) + v
+    model.train()
+    return _means(total)
+
+
+def _schedule(warmup: int, total: int):
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / max(1, warmup)
+        return max(0.0, (total - step) / max(1, total - warmup))
+    return factor
+
+
+def _save_trainer_state(path: Path, optimizer, scheduler, epoch: int, best: float, extra: dict) -> None:
+    from safetensors.torch import save as st_save
+
+    state = optimizer.state_dict()
+    tensors, meta_state = {}, {}
+    for pid, s in state["state"].items():
+        meta_state[str(pid)] = {}
+        for k, v in s.items():
+            if isinstance(v, torch.Tensor):
+                tensors[f"{pid}.{k}"] = v.detach().cpu().contiguous().clone()
+            else:
+                meta_state[str(pid)][k] = v
+    meta = {"format": "rimbench-trainer-1", "param_groups": state["param_groups"], "scalars": meta_state,
+            "scheduler": scheduler.state_dict(), "epoch": epoch, "best_val": best, "extra": extra}
+    atomic_write_bytes(path, st_save(tensors, metadata={"rimbench_trainer": json.dumps(meta)}))
+
+
+def _load_trainer_state(path: Path, optimizer, scheduler) -> dict:
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = json.loads(f.metadata()["rimbench_trainer"])
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+        assert meta["format"] == "rimbench-trainer-1"
+    except Exception as exc:   # noqa: BLE001
+        raise RimbenchError(f"{path}: unreadable trainer state ({type(exc).__name__}); "
+                            f"cannot resume") from None
+    state = {"param_groups": meta["param_groups"], "state": {}}
+    for pid, scalars in meta["scalars"].items():
+        s = dict(scalars)
+        for key in list(tensors):
+            p, _, k = key.partition(".")
+            if p == pid:
+                s[k] = tensors[key]
+        state["state"][int(pid)] = s
+    optimizer.load_state_dict(state)
+    scheduler.load_state_dict(meta["scheduler"])
+    return meta
+
+
+class _Logs:
+    """CSV + TensorBoard scalars (TensorBoard only when the package imports)."""
+
+    FIELDS = ("epoch", "opt_step", "split", "total", "action", "visual", "map", "semantic", "accuracy",
+              "lr", "seconds")
+
+    def __init__(self, out: Path):
+        self.csv_path = out / "log.csv"
+        self.new = not self.csv_path.exists()
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+            self.tb = SummaryWriter(str(out / "tb"))
+        except Exception:   # noqa: BLE001 - tensorboard missing: CSV only
+            self.tb = None
+
+    def write(self, epoch: int, opt_step: int, split: str, values: dict, lr: float, seconds: float) -> None:
+        row = {"epoch": epoch, "opt_step": opt_step, "split": split, "lr": f"{lr:.6g}",
+               "seconds": f"{seconds:.1f}"}
+        row.update({k: f"{values.get(k, 0.0):.5f}" for k in ("total", "action", "visual", "map",
+                                                             "semantic", "accuracy")})
+        with open(self.csv_path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.FIELDS)
+            if self.new:
+                w.writeheader()
+                self.new = False
+            w.writerow(row)
+        if self.tb is not None:
+            for k in ("total", "action", "visual", "map", "semantic", "accuracy"):
+                self.tb.add_scalar(f"{split}/{k}", values.get(k, 0.0), opt_step)
+            self.tb.add_scalar("lr", lr, opt_step)
+            self.tb.flush()
+
+    def close(self) -> None:
+        if self.tb is not None:
+            self.tb.close()
+
+
+def split_houses(seqs: list[Sequence], fraction: float) -> tuple[list[Sequence], list[Sequence]]:
+    """Hold out the last ~fraction of the houses (by scene id) for validation."""
+    scenes = sorted({s.scene_id for s in seqs})
+    n_val = 0 if fraction <= 0 else max(1, int(round(len(scenes) * fraction)))
+    if n_val >= len(scenes):
+        n_val = 0
+    held = set(scenes[len(scenes) - n_val:]) if n_val else set()
+    return [s for s in seqs if s.scene_id not in held], [s for s in seqs if s.scene_id in held]
+
+
+def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", model_overrides: dict | None = None,
+          resume: bool = False, command: str | None = None, progress: bool = True, threads: int | None = None,
+          **train_overrides) -> Path:
+    """Train `policy` (rim, gru, episodic) on a DemoSet (or its folder); -> best checkpoint path."""
+    from tqdm import tqdm
+
+    from rimbench.policies.models import get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
+    from rimbench.training.demos import DemoSet, git_revision
+
+    if policy not in model_kinds():
+        raise RimbenchError(f"unknown model {policy!r}; expected one of {', '.join(model_kinds())}")
+    tcfg = config if isinstance(config, TrainConfig) else get_train_config(config, **train_overrides)
+    if isinstance(config, TrainConfig) and train_overrides:
+        tcfg = dataclasses.replace(tcfg, **train_overrides)
+    # One thread by default: these small matrices gain little from more, and a 2-core machine
+    # that also runs workers loses a lot to oversubscribed threads (20x measured here).
+    torch.set_num_threads(int(threads or 1))
+    demos = demos if isinstance(demos, DemoSet) else DemoSet(demos)
+    coefficient = demos.inflection_coefficient()
+    if not math.isfinite(coefficient):
+        raise RimbenchError(f"{demos.root}: no successful demonstrations to train on")
+    first = demos.episodes[0]
+    mcfg = get_config(tcfg.model, rgb_dim=first.rgb.shape[1], depth_dim=first.depth.shape[1],
+                      num_categories=demos.num_categories, map_cells=demos.config.map_cells,
+                      **(model_overrides or {}))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    info = {"policy": policy, "train_config": tcfg.to_dict(), "model_config": mcfg.to_dict(),
+            "demos": str(demos.root), "demo_stats": demos.manifest.get("stats") or demos.stats(),
+            "demo_config": demos.manifest["config"], "inflection_coefficient": coefficient,
+            "command": command or "", "git_revision": git_revision()}
+    info_path = out / "train.json"
+    if resume and info_path.exists():
+        old = json.loads(info_path.read_text())
+        for key in ("policy", "train_config", "model_config"):
+            if old.get(key) != info[key]:
+                raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
+    elif not resume and (out / "last.safetensors").exists():
+        raise RimbenchError(f"{out} already holds a training run; pass --resume to continue it "
+                            f"or pick another --out")
+    atomic_write_text(info_path, json.dumps(info, indent=1))
+
+    seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim")
+    train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
+    torch.manual_seed(tcfg.seed)
+    model = make_model(policy, mcfg)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, betas=tuple(tcfg.betas),
+                                  weight_decay=tcfg.weight_decay)
+    per_epoch = sum(len(windows(g, tcfg.window))
+                    for g in length_batches(train_seqs, tcfg.batch, np.random.default_rng(0)))
+    total_steps = max(1, per_epoch * tcfg.epochs)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _schedule(min(tcfg.warmup, total_steps // 2),
+                                                                       total_steps))
+    start_epoch, best = 0, math.inf
+    if resume and (out / "trainer.safetensors").exists():
+        load_checkpoint(out / "last.safetensors", expected_kind=policy, expected_config=mcfg, into=model)
+        meta = _load_trainer_state(out / "trainer.safetensors", optimizer, scheduler)
+        start_epoch, best = int(meta["epoch"]) + 1, float(meta["best_val"])
+    logs = _Logs(out)
+    model.train()
+    extra = {"command": command or "", "git_revision": info["git_revision"],
+             "demos": info["demo_stats"], "demo_config": info["demo_config"],
+             "inflection_coefficient": coefficient, "train_config": tcfg.to_dict()}
+    t0 = time.time()
+    bar = tqdm(total=total_steps, initial=scheduler.last_epoch, desc=f"train {policy}", unit="step",
+               disable=not progress)
+    try:
+        for epoch in range(start_epoch, tcfg.epochs):
+            # every epoch's randomness (batches, dropout, visual-prediction targets) comes from
+            # (seed, epoch), so a resumed run continues exactly as an uninterrupted one
+            rng = np.random.default_rng([tcfg.seed, epoch])
+            torch.manual_seed(tcfg.seed * 1000 + epoch)
+            gen = torch.Generator().manual_seed(tcfg.seed * 1000 + epoch + 1)
+            epoch_sums: dict[str, float] = {}
+            for group in length_batches(train_seqs, tcfg.batch, rng):
+                sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen)
+                for k, v in sums.items():
+                    epoch_sums[k] = epoch_sums.get(k, 0.0) + v
+                bar.update(len(windows(group, tcfg.window)))
+                bar.set_postfix(loss=f"{sums['total'] / max(1, sums['n']):.3f}")
+            lr = optimizer.param_groups[0]["lr"]
+            train_means = _means(epoch_sums)
+            logs.write(epoch, scheduler.last_epoch, "train", train_means, lr, time.time() - t0)
+            if val_seqs:
+                val_means = evaluate_loss(model, val_seqs, tcfg)
+                logs.write(epoch, scheduler.last_epoch, "val", val_means, lr, time.time() - t0)
+                score = val_means["total"]
+            else:
+                val_means, score = {}, train_means["total"]
+            ep_extra = dict(extra, epoch=epoch, train=train_means, val=val_means)
+            if score < best:
+                best = score
+                save_checkpoint(out / "best.safetensors", model, mcfg, ep_extra)
+            save_checkpoint(out / "last.safetensors", model, mcfg, ep_extra)
+            _save_trainer_state(out / "trainer.safetensors", optimizer, scheduler, epoch, best, {})
+            tqdm.write(f"epoch {epoch}: train loss {train_means['total']:.4f} acc {train_means['accuracy']:.3f}"
+                       + (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}" if val_means else ""))
+    finally:
+        bar.close()
+        logs.close()
+    return out / "best.safetensors"

@@ -1,0 +1,240 @@
+"""Demonstrations, the trainer and the learned policies, end to end at tiny scale.
+
+A tiny random small-CNN encoder file and two shortest-path demos in one val house are made
+once per module; the trainer's tiny config trains on them in seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from rimbench.errors import RimbenchError
+from rimbench.policies.encoders import SmallCNNConfig, SmallCNNEncoder
+from rimbench.tasks.actions import Action
+from rimbench.training.demos import DemoSet, collect_demos
+from rimbench.training.targets import egocentric_map, semantic_targets
+from rimbench.training.trainer import get_train_config, train
+
+BENCH = "objectnav-habitat"
+
+
+@pytest.fixture(scope="module")
+def encoder_file(tmp_path_factory):
+    cfg = SmallCNNConfig(rgb_channels=(8, 8, 16, 16, 16), depth_channels=(8, 8, 8, 16, 16),
+                         rgb_dim=16, depth_dim=16, input_size=(30, 40))
+    path = tmp_path_factory.mktemp("enc") / "tiny-encoder.safetensors"
+    SmallCNNEncoder(cfg, seed=3).save(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory, encoder_file):
+    out = tmp_path_factory.mktemp("demos") / "shortest"
+    collect_demos(out, benchmark=BENCH, split="val", episodes=3, per_house=3, expert="shortest",
+                  encoder=encoder_file, progress=False)
+    return out
+
+
+# ----------------------------------------------------------------------------- targets
+
+def test_semantic_targets_count_pixels():
+    sem = np.full((10, 20, 1), -1, np.int32)
+    sem[:2, :10] = 4          # 20 px = 10%
+    sem[9, 19] = 2            # 1 px = 0.5%
+    presence, area = semantic_targets(sem, 21)
+    assert area[4] == pytest.approx(0.1) and area[2] == pytest.approx(0.005)
+    assert presence[4] and presence[2] and not presence[0]
+    assert area.sum() == pytest.approx(0.105)
+
+
+def test_egocentric_map_puts_an_obstacle_ahead_and_left():
+    n, res = 200, 0.05
+    half = n * res / 2
+    obstacle = np.zeros((n, n), bool)
+    explored = np.zeros((n, n), bool)
+    # an obstacle at world (0.1, 2.1): with heading +90 deg it is 2.1 m ahead, 0.1 m right
+    i, j = int((0.1 + half) / res), int((2.1 + half) / res)
+    obstacle[i, j] = True
+    ego = egocentric_map(obstacle, explored, res, half, (0.0, 0.0), math.pi / 2, cells=48, cell=0.25)
+    rows, cols = np.nonzero(ego[0])
+    assert list(rows) == [24 + 8] and list(cols) == [24 - 1]
+    # heading 0: the same cell is 0.1 m ahead, 2.1 m to the left
+    ego = egocentric_map(obstacle, explored, res, half, (0.0, 0.0), 0.0, cells=48, cell=0.25)
+    rows, cols = np.nonzero(ego[0])
+    assert list(rows) == [24] and list(cols) == [24 + 8]
+    assert not ego[1].any()
+
+
+# ----------------------------------------------------------------------------- demos
+
+def test_demos_are_successful_compact_and_consistent(demo_dir):
+    demos = DemoSet(demo_dir)
+    assert len(demos) == 3
+    for ep in demos.episodes:
+        assert ep.meta["success"] == 1.0
+        assert ep.action[-1] == Action.STOP and (ep.action[:-1] != Action.STOP).all()
+        assert ep.rgb.shape == (len(ep), 16) and ep.rgb.dtype == np.float16
+        maps = demos.map_target(ep, np.arange(len(ep)))
+        assert maps.shape == (len(ep), 2, 48, 48)
+        # the explored area only grows in a fixed world frame; egocentrically it is non-empty
+        assert maps[:, 1].any(axis=(1, 2)).all()
+        # gps is relative to the start: zero at step 0
+        assert np.allclose(ep.gps[0], 0.0, atol=1e-5)
+    stats = demos.stats()
+    assert stats["success"] == 1.0 and stats["inflection_coefficient"] > 1.0
+    manifest = json.loads((demo_dir / "manifest.json").read_text())
+    assert manifest["stats"]["episodes"] == 3 and manifest["config"]["expert"] == "shortest"
+
+
+def test_demo_collection_resumes_and_refuses_another_config(demo_dir, encoder_file):
+    shard = next((demo_dir / "shards").glob("*.npz"))
+    before = shard.stat().st_mtime_ns
+    collect_demos(demo_dir, benchmark=BENCH, split="val", episodes=3, per_house=3, expert="shortest",
+                  encoder=encoder_file, progress=False)
+    assert shard.stat().st_mtime_ns == before          # nothing redone
+    with pytest.raises(RimbenchError, match="another expert"):
+        collect_demos(demo_dir, benchmark=BENCH, split="val", episodes=3, per_house=3,
+                      expert="explore", encoder=encoder_file, progress=False)
+
+
+def test_demo_set_errors(tmp_path):
+    with pytest.raises(RimbenchError, match="not a demo folder"):
+        DemoSet(tmp_path)
+    (tmp_path / "manifest.json").write_text("{broken")
+    with pytest.raises(RimbenchError, match="manifest"):
+        DemoSet(tmp_path)
+
+
+# ----------------------------------------------------------------------------- trainer
+
+def test_tiny_rim_overfits_the_demos(demo_dir, tmp_path):
+    best = train("rim", demo_dir, tmp_path / "rim", config="tiny", progress=False, epochs=80,
+                 model_overrides={"dropout": 0.0})
+    rows = (tmp_path / "rim" / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("epoch,") and len(rows) == 81
+    final = rows[-1].split(",")
+    assert float(final[8]) >= 0.95              # training action accuracy
+    info = json.loads((tmp_path / "rim" / "train.json").read_text())
+    assert info["inflection_coefficient"] == DemoSet(demo_dir).inflection_coefficient()
+    assert best.is_file() and any((tmp_path / "rim" / "tb").iterdir())
+
+
+def test_resume_continues_where_it_stopped(demo_dir, tmp_path, monkeypatch):
+    import rimbench.training.trainer as trainer
+
+    full = train("gru", demo_dir, tmp_path / "full", config="tiny", progress=False, epochs=3)
+    calls = {"n": 0}
+    real = trainer._save_trainer_state
+
+    def crash_after_first(*args, **kwargs):
+        real(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer, "_save_trainer_state", crash_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        train("gru", demo_dir, tmp_path / "cut", config="tiny", progress=False, epochs=3)
+    monkeypatch.setattr(trainer, "_save_trainer_state", real)
+    with pytest.raises(RimbenchError, match="--resume"):
+        train("gru", demo_dir, tmp_path / "cut", config="tiny", progress=False, epochs=3)
+    train("gru", demo_dir, tmp_path / "cut", config="tiny", progress=False, epochs=3, resume=True)
+    from safetensors.torch import load_file
+
+    a = load_file(str(tmp_path / "full" / "last.safetensors"))
+    b = load_file(str(tmp_path / "cut" / "last.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_refuses_another_architecture(demo_dir, tmp_path):
+    train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1)
+    with pytest.raises(RimbenchError, match="model_config"):
+        train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1, resume=True,
+              model_overrides={"map_h": 1, "map_w": 1})
+
+
+def test_train_configs():
+    paper = get_train_config("paper")
+    assert (paper.lr, paper.betas, paper.weight_decay, paper.warmup, paper.clip, paper.batch,
+            paper.epochs, paper.window) == (3e-4, (0.9, 0.98), 0.01, 2500, 5.0, 32, 25, 200)
+    with pytest.raises(RimbenchError, match="unknown training config"):
+        get_train_config("huge")
+
+
+# ----------------------------------------------------------------------------- policies
+
+@pytest.fixture(scope="module")
+def checkpoints(demo_dir, tmp_path_factory):
+    root = tmp_path_factory.mktemp("ckpt")
+    return {kind: train(kind, demo_dir, root / kind, config="tiny", progress=False, epochs=2)
+            for kind in ("rim", "gru", "episodic")}
+
+
+@pytest.mark.parametrize("kind", ["rim", "gru", "episodic"])
+def test_learned_policy_runs_an_episode(kind, checkpoints):
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+    from rimbench.tasks.env import ObjectNavEnv
+
+    env = ObjectNavEnv(BENCH, split="val")
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    policy = make_policy(kind, context, checkpoint=str(checkpoints[kind]))
+    obs, _ = env.reset(options={"episode_index": 0})
+    policy.reset(0, int(obs["objectgoal"][0]))
+    for _ in range(12):
+        batch = {k: v[None] for k, v in obs.items()}
+        action = int(policy.act(batch)[0])
+        assert 0 <= action < 6
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
+    env.close()
+
+
+def test_collision_rule_takes_the_next_best_from_the_same_logits(checkpoints):
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    policy = make_policy("rim", context, checkpoint=str(checkpoints["rim"]))
+    policy.reset(0, 3)
+    rng = np.random.default_rng(0)
+    obs = {"rgb": rng.integers(0, 255, (1, 48, 64, 3), dtype=np.uint8),
+           "depth": rng.uniform(0.5, 5, (1, 48, 64, 1)).astype(np.float32),
+           "gps": np.zeros((1, 2), np.float32), "compass": np.zeros((1, 1), np.float32),
+           "objectgoal": np.array([[3]])}
+    # force "move_forward" as the best action so the collision case is the one tested
+    calls = {"n": 0}
+    real_step = policy.model.step
+
+    def step(obs_t, state):
+        calls["n"] += 1
+        logits, new = real_step(obs_t, state)
+        logits = torch.tensor([[0.0, 5.0, 4.0, 3.0, 2.0, 1.0]])
+        return logits, new
+
+    policy.model.step = step
+    assert policy.act(obs)[0] == Action.MOVE_FORWARD
+    # the pose did not change: blocked; next best from the same logits, model not re-run
+    assert policy.act(obs)[0] == Action.TURN_LEFT and calls["n"] == 1
+    assert policy.step_index[0] == 1 and policy.prev_action[0] == Action.MOVE_FORWARD
+    # turn_left "failed" too (pose unchanged again): masks accumulate
+    assert policy.act(obs)[0] == Action.TURN_RIGHT and calls["n"] == 1
+    # the pose changes: masks reset, the model runs again
+    obs["compass"] = np.full((1, 1), -0.5, np.float32)
+    assert policy.act(obs)[0] == Action.MOVE_FORWARD and calls["n"] == 2
+    assert policy.step_index[0] == 2 and policy.prev_action[0] == Action.MOVE_FORWARD
+
+
+def test_checkpoint_of_another_kind_is_refused(checkpoints):
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    with pytest.raises(RimbenchError, match="holds a 'gru' model"):
+        make_policy("rim", context, checkpoint=str(checkpoints["gru"]))
