@@ -319,25 +319,41 @@ def encoders():
 
 
 @encoders.command("pretrain")
-@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
-@click.option("--houses", type=int, default=20, show_default=True, help="train-split houses to render")
-@click.option("--frames", type=int, default=8000, show_default=True)
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True,
+              help="benchmark whose robot and camera render the frames")
+@click.option("--houses", type=int, default=20, show_default=True,
+              help="the first N houses of the train split")
+@click.option("--frames", type=int, default=8000, show_default=True, help="frames in total")
 @click.option("--epochs", type=int, default=6, show_default=True)
+@click.option("--batch", type=int, default=64, show_default=True)
+@click.option("--lr", type=float, default=1e-3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads")
 @click.option("--out", type=click.Path(dir_okay=False), default="baselines/encoders/small-cnn.safetensors",
-              show_default=True)
+              show_default=True, help="encoder file to write (safetensors)")
 @user_errors
-def encoders_pretrain(benchmark_name, houses, frames, epochs, seed, out):
-    """Train the small RGB and depth CNN encoders on train-split frames, then freeze them."""
+def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, threads, out):
+    """Pretrain the small-CNN RGB-D encoder on frames of train-split houses, then freeze it."""
     import shlex
-    import sys
 
+    import torch
+
+    from rimbench.errors import RimbenchError
+    from rimbench.policies.encoders import SmallCNNEncoder
     from rimbench.training.pretrain import pretrain_small_encoder
 
+    if threads < 1:
+        raise RimbenchError(f"--threads={threads}: must be >= 1")
+    torch.set_num_threads(threads)
     path = pretrain_small_encoder(out, benchmark=benchmark_name, houses=houses, frames=frames,
-                                  epochs=epochs, seed=seed,
+                                  epochs=epochs, batch=batch, lr=lr, seed=seed,
                                   provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
-    click.echo(f"wrote {path}")
+    encoder = SmallCNNEncoder.load(path)
+    val = encoder.provenance.get("val_metrics", {})
+    ap = val.get("rgb_presence_map")
+    click.echo(f"wrote {path}: small-cnn {encoder.rgb_dim}+{encoder.depth_dim} features, "
+               f"fingerprint {encoder.fingerprint}, val loss {val.get('loss')}, "
+               f"RGB presence mAP {ap if ap is None else round(ap, 3)}")
 
 
 @main.command("train")

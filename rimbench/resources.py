@@ -7,6 +7,7 @@ baselines/); an installed wheel carries them under rimbench/_data/ (see pyprojec
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 from rimbench.errors import RimbenchError
@@ -43,3 +44,19 @@ def cache_dir() -> Path:
         path = Path(base) / "rimbench"
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+def source_revision() -> str:
+    """Short git revision of the source tree ('+dirty' with uncommitted changes to tracked
+    files), or 'unknown' outside a git checkout; recorded next to every artifact."""
+    root = _PACKAGE.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    if rev.returncode or not rev.stdout.strip():
+        return "unknown"
+    return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")

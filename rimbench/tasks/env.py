@@ -67,6 +67,17 @@ def house_for_scene(scene_id: str) -> House:
                         f"version {GENERATOR_VERSION}, and not imported into {cache_dir() / 'houses'})")
 
 
+def geom_category_map(house: House, model, categories) -> np.ndarray:
+    """geom id -> goal category id (-1 for the building, clutter and the robot)."""
+    geom_object = house.object_of_geom(model, attached=True)
+    category_of_object = np.full(max([o.instance_id for o in house.objects] + [0]) + 2, -1,
+                                 dtype=np.int32)
+    ids = {c: i for i, c in enumerate(categories)}
+    for obj in house.objects:
+        category_of_object[obj.instance_id] = ids.get(obj.category, -1)
+    return np.where(geom_object >= 0, category_of_object[geom_object], -1).astype(np.int32)
+
+
 class ObjectNavEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
@@ -115,14 +126,7 @@ class ObjectNavEnv(gym.Env):
         self.world = World(self.camera, embodiment=self.embodiment, scene=house.mjcf_model())
         self.renderer = Renderer(self.world.model, self.camera.width, self.camera.height)
         self.nav = house.navmesh(self.embodiment.radius, self.embodiment.height)
-        geom_object = house.object_of_geom(self.world.model, attached=True)
-        category_of_object = np.full(max([o.instance_id for o in house.objects] + [0]) + 2, -1,
-                                     dtype=np.int32)
-        ids = {c: i for i, c in enumerate(self.categories)}
-        for obj in house.objects:
-            category_of_object[obj.instance_id] = ids.get(obj.category, -1)
-        # geom id -> category id (-1 for the building, clutter and the robot)
-        self._geom_category = np.where(geom_object >= 0, category_of_object[geom_object], -1)
+        self._geom_category = geom_category_map(house, self.world.model, self.categories)
         self._scene_id = scene_id
 
     # -- gymnasium API -----------------------------------------------------------------------

@@ -31,7 +31,6 @@ import dataclasses
 import io
 import json
 import math
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,6 +38,7 @@ import numpy as np
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text
+from rimbench.resources import source_revision
 
 FORMAT = "rimbench-demos-1"
 MANIFEST = "manifest.json"
@@ -58,19 +58,6 @@ class DemoConfig:
     seed: int = 0
     map_cells: int = MAP_CELLS
     map_cell_m: float = MAP_CELL_M
-
-
-def git_revision() -> str:
-    """Short git revision of the source tree (with '+dirty' for local changes), or 'unknown'."""
-    root = Path(__file__).resolve().parents[2]
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True,
-                             text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (rev + ("+dirty" if dirty else "")) if rev else "unknown"
 
 
 # ----------------------------------------------------------------------------- one house
@@ -239,7 +226,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     (out / "shards").mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT, "config": dataclasses.asdict(config),
                 "command": command or (manifest or {}).get("command", ""),
-                "git_revision": git_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
+                "git_revision": source_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
 
     def record(summary: dict) -> None:
         manifest["shards"] = sorted([s for s in manifest["shards"] if s["seed"] != summary["seed"]]

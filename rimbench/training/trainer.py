@@ -325,7 +325,8 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     from tqdm import tqdm
 
     from rimbench.policies.models import get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
-    from rimbench.training.demos import DemoSet, git_revision
+    from rimbench.resources import source_revision
+    from rimbench.training.demos import DemoSet
 
     if policy not in model_kinds():
         raise RimbenchError(f"unknown model {policy!r}; expected one of {', '.join(model_kinds())}")
@@ -348,7 +349,7 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     info = {"policy": policy, "train_config": tcfg.to_dict(), "model_config": mcfg.to_dict(),
             "demos": str(demos.root), "demo_stats": demos.manifest.get("stats") or demos.stats(),
             "demo_config": demos.manifest["config"], "inflection_coefficient": coefficient,
-            "command": command or "", "git_revision": git_revision()}
+            "command": command or "", "git_revision": source_revision()}
     info_path = out / "train.json"
     if resume and info_path.exists():
         old = json.loads(info_path.read_text())

@@ -1,0 +1,534 @@
+"""Pretraining the small-CNN RGB-D encoder on frames rendered in train-split houses.
+
+- `collect_frames(...)`: RGB-D and semantic frames at random navigable poses (uniform over
+  the navigable area, random yaw; the camera's own tilt, and with probability `tilt_prob`
+  one look-up or look-down step of the benchmark's tilt angle where the tilt joint allows),
+  rendered with the benchmark's robot and camera exactly as the environment builds them
+  (rimbench.sim.world.World, rimbench.sim.render.Renderer, House.navmesh, House.object_of_geom).
+  Targets per frame from rimbench.training.targets.semantic_targets (shared with the
+  demonstrations): `area` (N, C) the pixel fraction of each category and `presence` (N, C)
+  = area >= PRESENCE_FRACTION (0.1%, 20 px at 160 x 120).
+- `pretrain_small_encoder(...)`: trains `SmallCNNEncoder` with auxiliary heads, drops them
+  and saves the frozen encoder with its provenance. Heads: RGB features -> per-category
+  presence (BCE) and area (smooth L1 on sqrt(area), which spreads the many small objects);
+  depth features -> a 30 x 40 depth map (L1 on depth / far clip) and presence (BCE).
+  AdamW, cosine learning rate with a short warm-up, grad-norm clip 5, random horizontal
+  flips; at the end BatchNorm's running statistics are recomputed exactly on up to 2,048
+  train frames under the final weights (what the frozen encoder then applies). About 10%
+  of the frames are held out for validation: whole houses when there are at least 10, else
+  random frames. Deterministic given the seed (on one machine and torch version).
+
+torch and the renderer load when a function runs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rimbench.errors import RimbenchError
+from rimbench.resources import source_revision
+from rimbench.training.targets import PRESENCE_FRACTION, semantic_targets
+
+TILT_PROB = 1 / 3               # share of frames looking one tilt step up or down
+DEPTH_TARGET_SIZE = (30, 40)    # H x W of the depth-reconstruction target
+AREA_BETA = 0.05                # smooth-L1 beta on sqrt(area)
+VAL_FRACTION = 0.1
+
+
+# ----------------------------------------------------------------------------- frames
+
+@dataclass
+class FrameSet:
+    """Rendered frames and their semantic targets."""
+
+    rgb: np.ndarray          # (N, H, W, 3) uint8
+    depth: np.ndarray        # (N, H, W, 1) float16 metres
+    presence: np.ndarray     # (N, C) bool
+    area: np.ndarray         # (N, C) float32 pixel fraction
+    house: np.ndarray        # (N,) int64 house seed of each frame
+    pose: np.ndarray         # (N, 4) float64 x, y, yaw (rad), camera tilt (deg)
+    categories: tuple[str, ...]
+    depth_range: tuple[float, float]
+    camera: str = ""
+    benchmark: str = ""
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.rgb.shape[0])
+
+    def subset(self, index) -> "FrameSet":
+        """Frames at `index` (a slice gives views, no copy)."""
+        index = index if isinstance(index, slice) else np.asarray(index)
+        return FrameSet(self.rgb[index], self.depth[index], self.presence[index],
+                        self.area[index], self.house[index], self.pose[index], self.categories,
+                        self.depth_range, self.camera, self.benchmark, dict(self.info))
+
+
+def presence_min_pixels(height: int, width: int) -> int:
+    """The pixel count from which a category is present in a height x width image."""
+    return max(1, math.ceil(PRESENCE_FRACTION * height * width - 1e-9))
+
+
+def _benchmark(benchmark):
+    from rimbench.tasks.benchmark import Benchmark, get_benchmark
+
+    return benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
+
+
+def _camera(bench, camera):
+    from rimbench.sim.camera import CameraSpec
+
+    if isinstance(camera, CameraSpec):
+        return camera
+    return bench.camera(**(camera or {}))
+
+
+def train_seeds(houses=None) -> list[int]:
+    """The first `houses` seeds of the train scene split (all of them for None)."""
+    from rimbench.scenes.splits import split_seeds
+
+    seeds = list(split_seeds("train"))
+    if houses is None:
+        return seeds
+    houses = int(houses)
+    if not 1 <= houses <= len(seeds):
+        raise RimbenchError(f"houses={houses}: the train split has {len(seeds)} houses "
+                            f"(seeds {seeds[0]}..{seeds[-1]})")
+    return seeds[:houses]
+
+
+def _check_train_seeds(seeds) -> list[int]:
+    from rimbench.scenes.splits import split_names, split_seeds
+
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise RimbenchError("collect_frames: no house seeds given")
+    for split in split_names():
+        if split == "train":
+            continue
+        held_out = set(split_seeds(split))
+        bad = [s for s in seeds if s in held_out]
+        if bad:
+            raise RimbenchError(f"house seed(s) {bad[:5]} belong to the {split} split; pretrain "
+                                f"only on train houses (seeds {train_seeds()[0]}.."
+                                f"{train_seeds()[-1]})")
+    return seeds
+
+
+def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: int = 400,
+                   rng_seed: int = 0, progress: bool = True, camera=None,
+                   tilt_prob: float = TILT_PROB) -> FrameSet:
+    """Render RGB-D + semantic frames at random navigable poses of train-split houses.
+
+    benchmark: a name, a TOML path or a Benchmark (robot + camera). seeds: house seeds (an
+    int n: the first n train houses; None: the first 20). camera: CameraSpec field
+    overrides (e.g. {"width": 80, "height": 60}) or a CameraSpec. Poses of a house depend
+    only on (rng_seed, house seed).
+    """
+    import rimbench  # noqa: F401  (GL backend before mujoco)
+    from tqdm import tqdm
+
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.scenes.house import load_house
+    from rimbench.sim.render import Renderer
+    from rimbench.sim.world import World
+    from rimbench.tasks.env import geom_category_map
+
+    bench = _benchmark(benchmark)
+    spec = _camera(bench, camera)
+    if seeds is None:
+        seeds = train_seeds(20)
+    elif isinstance(seeds, (int, np.integer)):
+        seeds = train_seeds(int(seeds))
+    seeds = _check_train_seeds(seeds)
+    per_house = int(frames_per_house)
+    if per_house < 1:
+        raise RimbenchError(f"frames_per_house={frames_per_house}: must be >= 1")
+    embodiment = get_embodiment(bench.robot)
+    categories = tuple(bench.categories)
+    C = len(categories)
+    H, W = spec.height, spec.width
+    n = per_house * len(seeds)
+    rgb = np.empty((n, H, W, 3), dtype=np.uint8)
+    depth = np.empty((n, H, W, 1), dtype=np.float16)
+    area = np.zeros((n, C), dtype=np.float32)
+    presence = np.zeros((n, C), dtype=bool)
+    pose = np.zeros((n, 4), dtype=np.float64)
+    house_of = np.repeat(np.asarray(seeds, dtype=np.int64), per_house)
+    min_pixels = presence_min_pixels(H, W)
+    step = float(bench.tilt_angle_deg)
+    bar = tqdm(total=n, desc="frames", unit="frame", disable=not progress, dynamic_ncols=True)
+    k = 0
+    try:
+        for seed in seeds:
+            bar.set_postfix_str(f"house {seed}")
+            house = load_house(seed)
+            world = World(spec, embodiment=embodiment, scene=house.mjcf_model())
+            renderer = Renderer(world.model, W, H)
+            try:
+                nav = house.navmesh(embodiment.radius, embodiment.height)
+                geom_category = geom_category_map(house, world.model, categories)
+                rng = np.random.default_rng([int(rng_seed), int(seed)])
+                positions = nav.sample(rng, per_house)
+                yaws = rng.uniform(-math.pi, math.pi, per_house)
+                base_tilt = world.camera_tilt_deg()
+                lo, hi = world.tilt_range_deg()
+                options = [t for t in (base_tilt + step, base_tilt - step)
+                           if lo - 1e-6 <= t <= hi + 1e-6]
+                tilted = rng.random(per_house) < tilt_prob
+                choice = rng.integers(0, max(1, len(options)), per_house)
+                for i in range(per_house):
+                    tilt = options[choice[i]] if (tilted[i] and options) else base_tilt
+                    world.set_tilt_deg(float(np.clip(tilt, lo, hi)))
+                    world.set_base_pose(float(positions[i, 0]), float(positions[i, 1]),
+                                        float(yaws[i]))
+                    frame = renderer.render(world.data, world.camera_id,
+                                            depth_range=spec.depth_range,
+                                            noise=spec.noise_model, rng=rng, segmentation=True)
+                    rgb[k] = frame.rgb
+                    pose[k] = (positions[i, 0], positions[i, 1], yaws[i], world.camera_tilt_deg())
+                    depth[k, ..., 0] = frame.depth
+                    seg = frame.segmentation
+                    sem = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
+                    presence[k], area[k] = semantic_targets(sem, C)
+                    k += 1
+                    bar.update(1)
+            finally:
+                renderer.close()
+    finally:
+        bar.close()
+    return FrameSet(rgb=rgb, depth=depth, presence=presence, area=area, house=house_of,
+                    pose=pose, categories=categories, depth_range=tuple(spec.depth_range),
+                    camera=spec.name, benchmark=bench.name,
+                    info={"image": [H, W], "rng_seed": int(rng_seed), "tilt_prob": tilt_prob,
+                          "presence_min_pixels": min_pixels, "frames_per_house": per_house})
+
+
+# ----------------------------------------------------------------------------- training
+
+def average_precision(scores: np.ndarray, labels: np.ndarray) -> float | None:
+    """AP of one category (mean precision at each positive, ties broken stably); None
+    when the labels are all one class."""
+    labels = np.asarray(labels, dtype=bool)
+    if labels.all() or not labels.any():
+        return None
+    order = np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable")
+    hits = labels[order]
+    precision = np.cumsum(hits) / np.arange(1, len(hits) + 1)
+    return float(precision[hits].mean())
+
+
+def mean_average_precision(scores: np.ndarray, labels: np.ndarray) -> float | None:
+    aps = [average_precision(scores[:, c], labels[:, c]) for c in range(labels.shape[1])]
+    aps = [a for a in aps if a is not None]
+    return float(np.mean(aps)) if aps else None
+
+
+def _split(frames: FrameSet, seed: int) -> tuple[np.ndarray, np.ndarray, str]:
+    """(train indices, val indices, how): whole houses when there are >= 10, else frames."""
+    rng = np.random.default_rng([int(seed), 7])
+    n = len(frames)
+    houses = np.unique(frames.house)
+    if len(houses) >= 10:
+        n_val = max(1, round(VAL_FRACTION * len(houses)))
+        val_houses = np.sort(rng.permutation(houses)[:n_val])
+        is_val = np.isin(frames.house, val_houses)
+        how = f"houses {val_houses.tolist()}"
+    else:
+        n_val = min(n - 1, max(1, round(VAL_FRACTION * n)))
+        is_val = np.zeros(n, dtype=bool)
+        is_val[rng.permutation(n)[:n_val]] = True
+        how = "random frames"
+    return np.nonzero(~is_val)[0], np.nonzero(is_val)[0], how
+
+
+def _make_heads(config, categories: int):
+    from torch import nn
+
+    h, w = DEPTH_TARGET_SIZE
+    return nn.ModuleDict({
+        "rgb_presence": nn.Linear(config.rgb_dim, categories),
+        "rgb_area": nn.Linear(config.rgb_dim, categories),
+        "depth_presence": nn.Linear(config.depth_dim, categories),
+        "depth_map": nn.Sequential(nn.Linear(config.depth_dim, 256), nn.ReLU(),
+                                   nn.Linear(256, h * w)),
+    })
+
+
+class _Batches:
+    """Tensors of a FrameSet, preprocessed by the encoder's own preprocessing, in chunks."""
+
+    def __init__(self, net, frames: FrameSet, index: np.ndarray):
+        import torch
+        import torch.nn.functional as F
+
+        self.index = index
+        self.frames = frames
+        self.net = net
+        self.presence = torch.from_numpy(frames.presence[index].astype(np.float32))
+        self.area = torch.from_numpy(np.sqrt(frames.area[index]).astype(np.float32))
+        # depth-map targets: depth / far at the encoder's input size, area-averaged
+        targets = []
+        with torch.no_grad():
+            for s in range(0, len(index), 256):
+                d = torch.from_numpy(frames.depth[index[s:s + 256], ..., 0].astype(np.float32))
+                targets.append(F.adaptive_avg_pool2d(net.preprocess_depth(d), DEPTH_TARGET_SIZE))
+        self.depth_map = torch.cat(targets) if targets else torch.zeros(0, 1, *DEPTH_TARGET_SIZE)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def take(self, rows) -> "_Batches":
+        """A view on some local rows (targets shared, not recomputed)."""
+        rows = np.asarray(rows)
+        view = object.__new__(_Batches)
+        view.net, view.frames, view.index = self.net, self.frames, self.index[rows]
+        view.presence, view.area = self.presence[rows], self.area[rows]
+        view.depth_map = self.depth_map[rows]
+        return view
+
+    def get(self, rows, flip=None):
+        """Inputs and targets of local rows; `flip` (bool tensor) mirrors some left-right."""
+        import torch
+
+        rows_np = np.asarray(rows)
+        idx = self.index[rows_np]
+        rgb = self.net.preprocess_rgb(torch.from_numpy(self.frames.rgb[idx]))
+        depth = self.net.preprocess_depth(torch.from_numpy(
+            self.frames.depth[idx, ..., 0].astype(np.float32)))
+        target = self.depth_map[rows_np]
+        if flip is not None and bool(flip.any()):
+            f = flip.view(-1, 1, 1, 1)
+            rgb = torch.where(f, rgb.flip(-1), rgb)
+            depth = torch.where(f, depth.flip(-1), depth)
+            target = torch.where(f, target.flip(-1), target)
+        return rgb, depth, {"presence": self.presence[rows_np], "area": self.area[rows_np],
+                            "depth_map": target}
+
+
+def _losses(net, heads, rgb, depth, targets) -> dict:
+    import torch.nn.functional as F
+
+    fr, fd = net(rgb, depth)
+    out = {"rgb_presence": heads["rgb_presence"](fr), "rgb_area": heads["rgb_area"](fr),
+           "depth_presence": heads["depth_presence"](fd),
+           "depth_map": heads["depth_map"](fd).view_as(targets["depth_map"])}
+    losses = {
+        "rgb_presence": F.binary_cross_entropy_with_logits(out["rgb_presence"], targets["presence"]),
+        "rgb_area": F.smooth_l1_loss(out["rgb_area"], targets["area"], beta=AREA_BETA),
+        "depth_map": F.l1_loss(out["depth_map"], targets["depth_map"]),
+        "depth_presence": F.binary_cross_entropy_with_logits(out["depth_presence"],
+                                                             targets["presence"]),
+    }
+    losses["loss"] = sum(losses.values())
+    return {"losses": losses, "outputs": out}
+
+
+def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
+    """Mean losses, presence accuracy and mAP (RGB and depth heads), depth error in metres."""
+    import torch
+
+    if len(data) == 0:
+        return {}
+    net.eval(), heads.eval()
+    sums: dict[str, float] = {}
+    rgb_scores, depth_scores = [], []
+    with torch.no_grad():
+        for s in range(0, len(data), batch):
+            rows = np.arange(s, min(len(data), s + batch))
+            rgb, depth, targets = data.get(rows)
+            result = _losses(net, heads, rgb, depth, targets)
+            for k, v in result["losses"].items():
+                sums[k] = sums.get(k, 0.0) + float(v) * len(rows)
+            rgb_scores.append(torch.sigmoid(result["outputs"]["rgb_presence"]).numpy())
+            depth_scores.append(torch.sigmoid(result["outputs"]["depth_presence"]).numpy())
+    n = len(data)
+    metrics = {k: v / n for k, v in sums.items()}
+    labels = data.presence.numpy() > 0.5
+    rgb_scores, depth_scores = np.concatenate(rgb_scores), np.concatenate(depth_scores)
+    metrics["rgb_presence_acc"] = float(((rgb_scores > 0.5) == labels).mean())
+    metrics["rgb_presence_map"] = mean_average_precision(rgb_scores, labels)
+    metrics["depth_presence_acc"] = float(((depth_scores > 0.5) == labels).mean())
+    metrics["depth_presence_map"] = mean_average_precision(depth_scores, labels)
+    metrics["depth_map_l1_m"] = metrics["depth_map"] * far
+    metrics["positive_rate"] = float(labels.mean())
+    return metrics
+
+
+def _recalibrate_batchnorm(net, data: _Batches, max_frames: int = 2048, batch: int = 128) -> int:
+    """Replace BatchNorm's running averages by exact statistics of (up to max_frames) train
+    frames under the final weights; returns the frame count (0 without BatchNorm)."""
+    import torch
+    from torch import nn
+
+    norms = [m for m in net.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not norms or len(data) == 0:
+        return 0
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None          # cumulative average over the batches below
+    n = min(len(data), max_frames)
+    net.train()
+    with torch.no_grad():
+        for s in range(0, n, batch):
+            rgb, depth, _ = data.get(np.arange(s, min(n, s + batch)))
+            net(rgb, depth)
+    for m, momentum in zip(norms, momenta):
+        m.momentum = momentum
+    net.eval()
+    return n
+
+
+def _fmt(metrics: dict) -> str:
+    keys = ("loss", "rgb_presence", "rgb_area", "depth_map", "depth_presence",
+            "rgb_presence_acc", "rgb_presence_map", "depth_presence_map", "depth_map_l1_m")
+    return " ".join(f"{k} {metrics[k]:.4f}" for k in keys
+                    if k in metrics and metrics[k] is not None)
+
+
+def _round(metrics: dict) -> dict:
+    return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in metrics.items()}
+
+
+def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 20,
+                           frames: int = 8000, epochs: int = 6, batch: int = 64,
+                           lr: float = 1e-3, seed: int = 0, progress: bool = True,
+                           provenance: dict | None = None, data: FrameSet | None = None,
+                           camera=None, config=None, weight_decay: float = 1e-4,
+                           log=None) -> Path:
+    """Train the small-CNN encoder on `frames` frames of the first `houses` train houses
+    (or on a given FrameSet `data`), save it to `out_path` (heads dropped) and return the path.
+
+    camera: CameraSpec overrides for the rendered frames (the encoder's input stays
+    config.input_size). config: a SmallCNNConfig (default: the standard one with the
+    camera's depth range). log: a callable for the per-epoch lines (default tqdm.write).
+    """
+    import torch
+    from tqdm import tqdm
+
+    from rimbench.policies.encoders import SmallCNN, SmallCNNConfig, SmallCNNEncoder
+
+    for name, value, low in (("houses", houses, 1), ("frames", frames, 2), ("epochs", epochs, 1),
+                             ("batch", batch, 1)):
+        if int(value) < low:
+            raise RimbenchError(f"{name}={value}: must be >= {low}")
+    if not lr > 0:
+        raise RimbenchError(f"lr={lr}: must be > 0")
+    log = log or tqdm.write
+    t0 = time.perf_counter()
+    if data is None:
+        seeds = train_seeds(houses)
+        data = collect_frames(benchmark, seeds=seeds,
+                              frames_per_house=math.ceil(int(frames) / len(seeds)),
+                              rng_seed=seed, progress=progress, camera=camera)
+        if len(data) > int(frames):
+            data = data.subset(slice(0, int(frames)))
+    if len(data) < 2:
+        raise RimbenchError(f"pretraining needs at least 2 frames, got {len(data)}")
+    collect_s = time.perf_counter() - t0
+    config = config or SmallCNNConfig(depth_range=tuple(data.depth_range))
+    far = float(config.depth_range[1])
+    C = len(data.categories)
+
+    torch.manual_seed(int(seed))
+    net = SmallCNN(config)
+    heads = _make_heads(config, C)
+    params = list(net.parameters()) + list(heads.parameters())
+    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+    train_idx, val_idx, how = _split(data, seed)
+    train_data, val_data = _Batches(net, data, train_idx), _Batches(net, data, val_idx)
+    steps_per_epoch = math.ceil(len(train_data) / int(batch))
+    total = steps_per_epoch * int(epochs)
+    warmup = min(200, total // 10)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return lr * (step + 1) / warmup
+        progress_ = (step - warmup) / max(1, total - warmup)
+        return lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress_)))
+
+    g = torch.Generator().manual_seed(int(seed))
+    probe_rows = torch.randperm(len(train_data), generator=g)[:512].sort().values.numpy()
+    probe = train_data.take(probe_rows)   # train frames to measure the loss before/after
+    initial = _evaluate(net, heads, probe, far)
+    log(f"pretrain: {len(train_data)} train / {len(val_data)} val frames ({how}), "
+        f"{steps_per_epoch} steps per epoch; initial train loss {initial['loss']:.4f}")
+
+    history = []
+    step = 0
+    t_train = time.perf_counter()
+    for epoch in range(int(epochs)):
+        t_epoch = time.perf_counter()
+        net.train(), heads.train()
+        order = torch.randperm(len(train_data), generator=g).numpy()
+        sums: dict[str, float] = {}
+        seen = 0
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{epochs}", unit="step",
+                   disable=not progress, dynamic_ncols=True, leave=False)
+        for b in bar:
+            rows = order[b * int(batch):(b + 1) * int(batch)]
+            flip = torch.rand(len(rows), generator=g) < 0.5
+            rgb, depth, targets = train_data.get(rows, flip=flip)
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step)
+            losses = _losses(net, heads, rgb, depth, targets)["losses"]
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(params, 5.0)
+            optimizer.step()
+            step += 1
+            seen += len(rows)
+            for k, v in losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach()) * len(rows)
+            bar.set_postfix(loss=f"{sums['loss'] / seen:.4f}")
+        bar.close()
+        train_metrics = {k: v / seen for k, v in sums.items()}
+        val_metrics = _evaluate(net, heads, val_data, far)
+        seconds = time.perf_counter() - t_epoch
+        history.append({"epoch": epoch + 1, "seconds": round(seconds, 2),
+                        "train": _round(train_metrics), "val": _round(val_metrics)})
+        log(f"epoch {epoch + 1}/{epochs} ({seconds:.1f} s)  train: {_fmt(train_metrics)}")
+        log(f"epoch {epoch + 1}/{epochs}  val: {_fmt(val_metrics)}")
+    recalibrated = _recalibrate_batchnorm(net, train_data)
+    train_s = time.perf_counter() - t_train
+    final = _evaluate(net, heads, probe, far)
+    final_val = _round(_evaluate(net, heads, val_data, far)) if recalibrated else history[-1]["val"]
+    if recalibrated:
+        log(f"final (BatchNorm statistics recomputed on {recalibrated} train frames)  val: "
+            f"{_fmt(final_val)}")
+
+    import rimbench
+
+    record = {
+        "tool": "rimbench.training.pretrain.pretrain_small_encoder",
+        "command": None,
+        "benchmark": data.benchmark, "camera": data.camera,
+        "image": list(data.rgb.shape[1:3]),
+        "houses": sorted(int(h) for h in np.unique(data.house)),
+        "frames": len(data), "train_frames": len(train_data), "val_frames": len(val_data),
+        "val_split": how, "epochs": int(epochs), "batch": int(batch), "lr": float(lr),
+        "weight_decay": float(weight_decay), "seed": int(seed),
+        "collect": dict(data.info),
+        "initial_train_loss": round(initial["loss"], 5),
+        "final_train_loss": round(final["loss"], 5),
+        "val_metrics": final_val, "history": history,
+        "collect_seconds": round(collect_s, 1), "train_seconds": round(train_s, 1),
+        "git_revision": source_revision(), "rimbench_version": rimbench.__version__,
+        "torch_version": torch.__version__,
+    }
+    if record["command"] is None:
+        record["command"] = (f"pretrain_small_encoder({str(out_path)!r}, benchmark="
+                             f"{data.benchmark!r}, houses={houses}, frames={frames}, "
+                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed})")
+    record.update(provenance or {})
+    encoder = SmallCNNEncoder(config, state_dict=net.state_dict(), provenance=record)
+    path = encoder.save(out_path)
+    log(f"wrote {path}: encoder {encoder.fingerprint}, val "
+        f"{_fmt({k: final_val.get(k) for k in ('loss', 'rgb_presence_map', 'depth_map_l1_m')})}")
+    return path
