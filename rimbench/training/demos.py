@@ -78,11 +78,10 @@ def _collect_house(job: _HouseJob) -> dict:
     from rimbench.policies.base import PolicyContext
     from rimbench.policies.encoders import load_encoder
     from rimbench.policies.fbe import FBEPolicy
-    from rimbench.tasks.actions import Action
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.env import ObjectNavEnv
     from rimbench.tasks.episodes import generate_episode_set
-    from rimbench.training.experts import make_expert
+    from rimbench.training.experts import make_expert, run_expert_episode
     from rimbench.training.targets import egocentric_map, semantic_targets
 
     cfg = job.config
@@ -100,49 +99,42 @@ def _collect_house(job: _HouseJob) -> dict:
                                                 "yaw", "rgb", "depth", "map", "presence", "area")}
     records, offsets = [], [0]
     for index in range(len(episode_set.episodes)):
-        obs, info = env.reset(options={"episode_index": index})
-        expert.reset(env, obs)
-        goal = int(obs["objectgoal"][0])
-        mapper.reset(0, goal)
-        slot = mapper.slots[0]
         rgbs, depths, steps = [], [], []
-        while True:
+
+        def record(obs, obs_info, action, info):
+            if not steps:                     # the episode's first observation
+                mapper.reset(0, int(obs["objectgoal"][0]))
+            slot = mapper.slots[0]
             gps = obs["gps"].astype(np.float64)
             theta = float(obs["compass"][0])
-            slot.tilt_deg = float(info["tilt_deg"])
+            slot.tilt_deg = float(obs_info["tilt_deg"])
             mapper.integrate(slot, obs["depth"], None, gps, theta)
             ego = egocentric_map(slot.obstacle, slot.explored, mapper.res, mapper.half, gps, theta,
                                  cfg.map_cells, cfg.map_cell_m)
             presence, area = semantic_targets(obs["semantic"], num_categories)
-            action = int(expert.act(env, obs))
-            before = env.pose
             rgbs.append(obs["rgb"])
             depths.append(obs["depth"])
-            steps.append((action, gps.astype(np.float32), theta, float(info["tilt_deg"]),
-                          np.asarray(before[:2], np.float32), before[2], ego, presence, area))
-            obs, _, terminated, truncated, info = env.step(action)
-            collided = action == Action.MOVE_FORWARD and env.pose == before
-            steps[-1] = steps[-1] + (collided,)
-            if terminated or truncated:
-                break
-        episode = env.episode
-        records.append({"episode_id": episode.episode_id, "scene_id": episode.scene_id,
-                        "object_category": episode.object_category, "objectgoal": goal,
-                        "success": float(info["success"]), "spl": float(info["spl"]),
-                        "geodesic_distance": float(episode.info.get("geodesic_distance", math.nan)),
-                        "steps": len(steps)})
+            steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
+
+        demo = run_expert_episode(env, expert, index, on_step=record)
+        records.append({"episode_id": demo["episode_id"], "scene_id": demo["scene_id"],
+                        "object_category": demo["object_category"],
+                        "objectgoal": bench.categories.index(demo["object_category"]),
+                        "success": demo["success"], "spl": demo["spl"],
+                        "geodesic_distance": demo["geodesic_distance"], "steps": demo["steps"],
+                        "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"]})
         rgb_feat, depth_feat = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
-        for k, (a, g, c, t, p, y, ego, pres, ar, col) in enumerate(steps):
-            columns["action"].append(a)
+        columns["action"] += demo["actions"]
+        columns["collided"] += demo["collided"]
+        columns["position"] += [np.asarray(p, np.float32) for p in demo["positions"]]
+        columns["yaw"] += demo["yaws"]
+        for g, c, t, ego, pres, ar in steps:
             columns["gps"].append(g)
             columns["compass"].append(c)
             columns["tilt"].append(t)
-            columns["position"].append(p)
-            columns["yaw"].append(y)
             columns["map"].append(np.packbits(ego.ravel()))
             columns["presence"].append(np.packbits(pres))
             columns["area"].append(ar)
-            columns["collided"].append(col)
         columns["rgb"].append(rgb_feat.astype(np.float16))
         columns["depth"].append(depth_feat.astype(np.float16))
         offsets.append(offsets[-1] + len(steps))

@@ -42,15 +42,14 @@ policy, may read the env's privileged state (``env.house``, ``env.nav``, ``env.g
   seed (``run_expert_episode(..., seed=)``).
 - ``make_expert(name, seed=0, **options)``: "shortest" or "explore".
 - ``run_expert_episode(env, expert, episode_index, on_step=None, seed=None) -> dict``: one
-  episode. Observations are not kept: ``on_step(obs, action, info)`` is called after every
-  step with the observation the action was chosen from, the action and the info the env
-  returned after it, so a caller encodes frames as they come. The dict holds per step lists
+  episode. Observations are not kept: ``on_step(obs, obs_info, action, info)`` is called
+  after every step with the observation the action was chosen from and the info that came
+  with it, the action and the info the env returned after it, so a caller (the demo
+  recorder) encodes frames and builds targets as they come. The dict holds per step lists
   (``actions``, ``positions`` (x, y) and ``yaws`` of ``env.pose`` when the action was chosen,
   ``collided`` (a forward that left the pose unchanged), ``modes`` (what the expert was
   doing), ``act_seconds``) and the episode's outcome (``success``, ``spl``, ``soft_spl``,
   ``path_length``, ``distance_to_goal``, ``steps``, the final ``info``).
-- ``inflection_coefficient(action_lists)``: total actions / inflections (a_t != a_{t-1}, step 0
-  compared with stop), the weight of the inflection-weighted loss (reference card §2).
 """
 
 from __future__ import annotations
@@ -449,12 +448,13 @@ def make_expert(name: str, seed: int = 0, **options) -> Expert:
 
 # -- episodes -------------------------------------------------------------------------------------
 def run_expert_episode(env, expert: Expert, episode_index: int,
-                       on_step: Callable[[dict, int, dict], None] | None = None,
+                       on_step: Callable[[dict, dict, int, dict], None] | None = None,
                        seed: int | None = None) -> dict:
     """Run one episode of `env` (episode `episode_index` of its set) with `expert`.
 
-    on_step(obs, action, info) is called after each step: obs is the observation the action
-    was chosen from, info what env.step returned after it. seed, when given, seeds the env's
+    on_step(obs, obs_info, action, info) is called after each step: obs is the observation the
+    action was chosen from, obs_info the info that came with it, info what env.step returned
+    after it. seed, when given, seeds the env's
     reset (its depth noise). Returns the per step lists and the outcome (module docstring).
     """
     obs, info = env.reset(seed=seed, options={"episode_index": int(episode_index)})
@@ -471,6 +471,7 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
         t0 = time.perf_counter()
         action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
+        obs_info = info
         next_obs, _, terminated, truncated, info = env.step(action)
         nx, ny, _ = env.pose
         out["actions"].append(action)
@@ -479,7 +480,7 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
         out["collided"].append(bool(action == Action.MOVE_FORWARD and math.hypot(nx - x, ny - y) < 1e-9))
         out["modes"].append(expert.mode)
         if on_step is not None:
-            on_step(obs, action, info)
+            on_step(obs, obs_info, action, info)
         obs = next_obs
         if terminated or truncated:
             break
@@ -491,18 +492,3 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
                switch_reason=getattr(expert, "switch_reason", None),
                switch_step=getattr(expert, "switch_step", None), info=dict(info))
     return out
-
-
-def inflection_coefficient(action_lists) -> float:
-    """Total actions / inflections over demonstrations (a_t != a_{t-1}; step 0 compared with
-    stop = 0): the inflection weight of the behaviour-cloning loss (reference card §2)."""
-    total = inflections = 0
-    for actions in action_lists:
-        previous = int(Action.STOP)
-        for a in actions:
-            total += 1
-            inflections += int(a) != previous
-            previous = int(a)
-    if inflections == 0:
-        raise RimbenchError("inflection_coefficient: no actions (or no inflection) in the demonstrations")
-    return total / inflections

@@ -12,7 +12,7 @@ from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.actions import Action
 from rimbench.training.experts import (ExploreExpert, RoomPriorFBE, ShortestExpert,
                                        expert_names, goal_in_view, goal_room_weights,
-                                       inflection_coefficient, make_expert, room_index_map,
+                                       make_expert, room_index_map,
                                        room_masks, run_expert_episode)
 
 EPISODES = range(6)        # the first house of the committed objectnav-habitat val split
@@ -33,14 +33,6 @@ def test_make_expert_and_unknown_name():
     message = str(err.value)
     assert "\n" not in message and "unknown expert 'human'" in message
     assert "explore, shortest" in message
-
-
-def test_inflection_coefficient():
-    # [1, 1, 2, 2] from stop: inflections at 0 and 2 -> 4 / 2; [0] from stop: none -> 5 / 3
-    assert inflection_coefficient([[1, 1, 2, 2]]) == pytest.approx(2.0)
-    assert inflection_coefficient([[1, 1, 2, 2], [0, 3]]) == pytest.approx(6 / 3)
-    with pytest.raises(RimbenchError):
-        inflection_coefficient([[]])
 
 
 def test_goal_room_weights_follow_the_placement_priors():
@@ -132,7 +124,7 @@ def demos(env):
         for index in EPISODES:
             first = {}
 
-            def on_step(obs, action, info, first=first):
+            def on_step(obs, obs_info, action, info, first=first):
                 if not first:
                     first.update(obs=obs, action=action, info=info)
 
