@@ -372,16 +372,18 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, t
 @click.option("--aux", default="all", show_default=True,
               help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--threads", type=int, default=None, help="torch CPU threads")
+@click.option("--threads", type=int, default=None, help="torch CPU threads (default 1)")
+@click.option("--export", type=click.Path(dir_okay=False), default=None,
+              help="also write the best checkpoint here with float16 weights (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, aux, seed, threads):
+                  no_agent_pose, aux, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
     import shlex
     import sys
 
     from rimbench.errors import RimbenchError
-    from rimbench.training.trainer import train
+    from rimbench.training.trainer import export_checkpoint, train
 
     tasks = {"visual", "map", "semantic"}
     chosen = tasks if aux == "all" else set() if aux == "none" else set(aux.split(","))
@@ -402,6 +404,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
     best = train(policy, demo_dir, out, config=config_name, model_overrides=model, resume=resume,
                  command="rimbench " + shlex.join(sys.argv[1:]), threads=threads, **overrides)
     click.echo(f"best checkpoint: {best}")
+    if export:
+        click.echo(f"exported: {export_checkpoint(best, export)}")
 
 
 @main.group()

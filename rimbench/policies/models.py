@@ -488,13 +488,17 @@ def _kind_of(model: nn.Module) -> str:
     raise RimbenchError(f"save_checkpoint: {type(model).__name__} is not a rimbench model")
 
 
-def save_checkpoint(path, model: nn.Module, config: ModelConfig, extra: dict | None = None) -> Path:
+def save_checkpoint(path, model: nn.Module, config: ModelConfig, extra: dict | None = None,
+                    dtype: torch.dtype | None = None) -> Path:
     """Write the weights (safetensors if installed, else torch.save) with kind/config/extra JSON
-    inside (safetensors metadata or a string entry), atomically."""
+    inside (safetensors metadata or a string entry), atomically. `dtype` (e.g. torch.float16,
+    for shipped checkpoints) stores floating tensors in that type; loading casts them back."""
     meta = {"format": "rimbench-model-1", "kind": _kind_of(model), "config": config.to_dict(),
             "extra": extra or {}}
     meta_json = json.dumps(meta, sort_keys=True)
     tensors = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
+    if dtype is not None:
+        tensors = {k: v.to(dtype) if v.is_floating_point() else v for k, v in tensors.items()}
     try:
         from safetensors.torch import save as st_save
     except ImportError:   # pragma: no cover - safetensors is normally installed

@@ -158,7 +158,7 @@ def _collect_house(job: _HouseJob) -> dict:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(job.shard, buf.getvalue())
-    return {"seed": job.seed, "episodes": len(records), "steps": int(offsets[-1]),
+    return {"seed": job.seed, "requested": job.count, "episodes": len(records), "steps": int(offsets[-1]),
             "success": sum(r["success"] for r in records), "shard": Path(job.shard).name}
 
 
@@ -211,7 +211,8 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     jobs = []
     for k, house_seed in enumerate(seeds[:houses]):
         count = min(per_house, episodes - k * per_house)
-        if house_seed in done and done[house_seed]["episodes"] == count:
+        # a house may hold fewer episodes than asked (few distinct goals): done is done
+        if house_seed in done and done[house_seed].get("requested", done[house_seed]["episodes"]) == count:
             continue
         done.pop(house_seed, None)
         jobs.append(_HouseJob(config, house_seed, count, str(out / "shards" / f"house_{house_seed}.npz")))

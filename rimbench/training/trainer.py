@@ -318,6 +318,14 @@ def split_houses(seqs: list[Sequence], fraction: float) -> tuple[list[Sequence],
     return [s for s in seqs if s.scene_id not in held], [s for s in seqs if s.scene_id in held]
 
 
+def export_checkpoint(source, target) -> Path:
+    """Copy a checkpoint with float16 weights (half the size; loading casts back): what ships."""
+    from rimbench.policies.models import load_checkpoint, save_checkpoint
+
+    model = load_checkpoint(source)
+    return save_checkpoint(target, model, model.config, model.checkpoint_extra, dtype=torch.float16)
+
+
 def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", model_overrides: dict | None = None,
           resume: bool = False, command: str | None = None, progress: bool = True, threads: int | None = None,
           **train_overrides) -> Path:
@@ -356,6 +364,7 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
         for key in ("policy", "train_config", "model_config"):
             if old.get(key) != info[key]:
                 raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
+        info["command"] = old.get("command") or info["command"]
     elif not resume and (out / "last.safetensors").exists():
         raise RimbenchError(f"{out} already holds a training run; pass --resume to continue it "
                             f"or pick another --out")

@@ -238,3 +238,27 @@ def test_checkpoint_of_another_kind_is_refused(checkpoints):
     context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
     with pytest.raises(RimbenchError, match="holds a 'gru' model"):
         make_policy("rim", context, checkpoint=str(checkpoints["gru"]))
+
+
+def test_exported_checkpoint_is_half_size_and_acts_the_same(checkpoints, tmp_path):
+    from safetensors.torch import load_file
+
+    from rimbench.policies.models import load_checkpoint
+    from rimbench.training.trainer import export_checkpoint
+
+    src = checkpoints["rim"]
+    dst = export_checkpoint(src, tmp_path / "rim-half.safetensors")
+    assert all(v.dtype == torch.float16 for v in load_file(str(dst)).values() if v.is_floating_point())
+    assert dst.stat().st_size < 0.6 * src.stat().st_size
+    a, b = load_checkpoint(src), load_checkpoint(dst)
+    assert next(b.parameters()).dtype == torch.float32
+    g = torch.Generator().manual_seed(0)
+    cfg = a.config
+    obs = {"rgb": torch.randn(8, cfg.rgb_dim, generator=g), "depth": torch.randn(8, cfg.depth_dim, generator=g),
+           "gps": torch.randn(8, 2, generator=g), "compass": torch.randn(8, 1, generator=g),
+           "prev_action": torch.randint(0, 7, (8,), generator=g), "step": torch.arange(8),
+           "objectgoal": torch.randint(0, 21, (8,), generator=g)}
+    with torch.no_grad():
+        la, _ = a.step(obs, a.initial_state(8))
+        lb, _ = b.step(obs, b.initial_state(8))
+    assert torch.allclose(la, lb, atol=2e-2)
