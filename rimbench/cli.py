@@ -273,12 +273,14 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
 @click.argument("result_dirs", nargs=-1, required=True, type=click.Path(file_okay=False))
 @click.option("--out", type=click.Path(file_okay=False), default=".", show_default=True,
               help="where leaderboard.md, .csv and .html go")
+@click.option("--first", type=int, default=None,
+              help="rank every run on the split's first N episodes (runs of different lengths)")
 @user_errors
-def leaderboard_command(result_dirs, out):
+def leaderboard_command(result_dirs, out, first):
     """Rank result folders of one benchmark and episode set into Markdown, CSV and HTML."""
     from rimbench.tasks.leaderboard import leaderboard
 
-    click.echo(leaderboard(list(result_dirs), out=out))
+    click.echo(leaderboard(list(result_dirs), out=out, first=first))
 
 
 @main.group()

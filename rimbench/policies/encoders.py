@@ -75,6 +75,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rimbench.errors import RimbenchError
+from rimbench.policies.models import load_state_strict
 from rimbench.io import atomic_write_bytes
 
 FORMAT = "rimbench-encoder-1"
@@ -321,7 +322,7 @@ class SmallCNNEncoder(FrozenEncoder):
                 self.net = SmallCNN(self.config)
         else:
             self.net = SmallCNN(self.config)
-            _load_state(self.net, state_dict, source or "small-CNN weights")
+            load_state_strict(self.net, state_dict, source or "small-CNN weights")
         self.net.eval().requires_grad_(False)
         self.provenance = dict(provenance or {})
         self.source = source
@@ -364,21 +365,6 @@ class SmallCNNEncoder(FrozenEncoder):
             raise RimbenchError(f"encoder file {path}: corrupt (weights do not match the stored "
                                 f"fingerprint {stored})")
         return encoder
-
-
-def _load_state(module: nn.Module, state: dict, where: str) -> None:
-    own = module.state_dict()
-    missing = sorted(set(own) - set(state))
-    unexpected = sorted(set(state) - set(own))
-    if missing or unexpected:
-        raise RimbenchError(f"{where}: weights do not match the architecture ({len(missing)} "
-                            f"missing, e.g. {missing[:2]}; {len(unexpected)} unexpected, e.g. "
-                            f"{unexpected[:2]})")
-    for k, v in state.items():
-        if tuple(own[k].shape) != tuple(v.shape):
-            raise RimbenchError(f"{where}: tensor {k} has shape {tuple(v.shape)}, the "
-                                f"architecture needs {tuple(own[k].shape)}")
-    module.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
 
 
 # ----------------------------------------------------------------------------- file reading

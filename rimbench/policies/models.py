@@ -548,18 +548,20 @@ def read_checkpoint_meta(path) -> dict:
     return _read_checkpoint(path)[0]
 
 
-def _load_state(model: nn.Module, state: dict, where: str) -> None:
-    own = model.state_dict()
+def load_state_strict(module: nn.Module, state: dict, where: str) -> None:
+    """Load `state` into `module` only if the keys and shapes match exactly (dtypes are cast:
+    shipped files may hold float16); else a one-line error naming `where`."""
+    own = module.state_dict()
     missing = sorted(set(own) - set(state))
     unexpected = sorted(set(state) - set(own))
     if missing or unexpected:
-        raise RimbenchError(f"checkpoint {where}: architecture mismatch ({len(missing)} missing keys, "
+        raise RimbenchError(f"{where}: architecture mismatch ({len(missing)} missing keys, "
                             f"e.g. {missing[:2]}; {len(unexpected)} unexpected, e.g. {unexpected[:2]})")
     for k, v in state.items():
-        if own[k].shape != v.shape:
-            raise RimbenchError(f"checkpoint {where}: architecture mismatch at {k}: "
+        if tuple(own[k].shape) != tuple(v.shape):
+            raise RimbenchError(f"{where}: architecture mismatch at {k}: "
                                 f"file {tuple(v.shape)} vs model {tuple(own[k].shape)}")
-    model.load_state_dict(state, strict=True)
+    module.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
 
 
 def load_checkpoint(path, expected_kind: str | None = None, expected_config: ModelConfig | None = None,
@@ -583,7 +585,7 @@ def load_checkpoint(path, expected_kind: str | None = None, expected_config: Mod
             raise RimbenchError(f"checkpoint {path}: holds a {kind!r} model, not {_kind_of(into)!r}")
     else:
         model = make_model(kind, config)
-    _load_state(model, state, str(path))
+    load_state_strict(model, state, f"checkpoint {path}")
     model.checkpoint_extra = meta.get("extra", {})
     return model.eval()
 

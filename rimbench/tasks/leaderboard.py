@@ -30,10 +30,15 @@ MUST_MATCH = (("benchmark", "benchmarks"), ("task", "task settings"), ("split", 
               ("episode_set_hash", "episode sets"), ("episodes", "episode subsets"))
 
 
-def load_summary(directory: str | Path) -> dict:
-    """A result directory's summary.json, or the summary recomputed from its episodes.jsonl."""
+def load_summary(directory: str | Path, first: int | None = None) -> dict:
+    """A result directory's summary.json, or the summary recomputed from its episodes.jsonl.
+
+    With `first`, the summary of the split's first `first` episodes only (recomputed; every
+    one of them must be in the directory): runs of different lengths compared on a common
+    prefix of the episode set.
+    """
     directory = Path(directory)
-    if (directory / SUMMARY_JSON).is_file():
+    if first is None and (directory / SUMMARY_JSON).is_file():
         summary = read_json(directory / SUMMARY_JSON)
     elif (directory / EPISODES_FILE).is_file():
         if not (directory / RUN_FILE).is_file():
@@ -41,6 +46,11 @@ def load_summary(directory: str | Path) -> dict:
                                 f"evaluate output directory")
         run_info = read_json(directory / RUN_FILE)
         records = read_episode_results(directory / EPISODES_FILE)
+        if first is not None:
+            records = [r for r in records if r.get("episode_index", math.inf) < first]
+            if len({r["episode_index"] for r in records}) < first:
+                raise RimbenchError(f"{directory}: holds {len(records)} of the first {first} "
+                                    f"episodes; run it on at least --episodes {first}")
         if not records:
             raise RimbenchError(f"{directory}: no finished episodes in {EPISODES_FILE}")
         records.sort(key=lambda r: (r.get("episode_index", math.inf), str(r["episode_id"])))
@@ -93,12 +103,16 @@ def _md(text) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None) -> str:
+def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None,
+                first: int | None = None) -> str:
     """Rank result directories by SPL then SR; write leaderboard.{md,csv,html} into `out`
-    (default: the current directory). Returns the Markdown."""
+    (default: the current directory). Returns the Markdown. With `first`, every run is
+    ranked on the split's first `first` episodes (see load_summary)."""
     if not result_dirs:
         raise RimbenchError("leaderboard needs at least one result directory")
-    entries = [(Path(d), load_summary(d)) for d in result_dirs]
+    if first is not None and (int(first) != first or first < 1):
+        raise RimbenchError(f"leaderboard: first={first!r} must be a positive number of episodes")
+    entries = [(Path(d), load_summary(d, first)) for d in result_dirs]
     _check_comparable(entries)
     entries.sort(key=lambda e: (-e[1]["overall"]["spl"]["mean"],
                                 -e[1]["overall"]["success"]["mean"],

@@ -127,6 +127,17 @@ def test_refuses_a_different_episode_subset(tmp_path, three):
         leaderboard([a, fewer], out=tmp_path)
 
 
+def test_first_n_ranks_runs_of_different_lengths_on_their_common_prefix(tmp_path, three):
+    a = three[0]                                   # 4 episodes: success 1, 0, 1, 0
+    fewer = make_results(tmp_path / "fewer", "rim", [0, 1, 1], [0.0, 0.5, 0.5])
+    md = leaderboard([a, fewer], out=tmp_path, first=2)
+    assert "2 episodes" in md
+    assert load_summary(a, first=2)["overall"]["success"]["mean"] == pytest.approx(0.5)
+    assert load_summary(fewer, first=2)["overall"]["spl"]["mean"] == pytest.approx(0.25)
+    with pytest.raises(RimbenchError, match="holds 3 of the first 4 episodes"):
+        leaderboard([a, fewer], out=tmp_path, first=4)
+
+
 def test_not_a_result_directory(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(RimbenchError, match="not an evaluate output directory"):
