@@ -43,9 +43,15 @@ class EpisodicTransformer(PolicyNet):
                 torch.zeros(batch, 0, dtype=torch.bool, device=p.device))
 
     def reset_state(self, state, index: int):
+        """Slot `index` starts a new episode: its history is marked invalid, and history
+        columns no slot can attend to any more are dropped (the history stays bounded by the
+        longest running episode instead of growing over every episode a slot has run)."""
         tokens, pos, valid = state
         valid = valid.clone()
         valid[index] = False
+        keep = valid.any(0)
+        if not bool(keep.all()):
+            tokens, pos, valid = tokens[:, keep], pos[:, keep], valid[:, keep]
         return tokens, pos, valid
 
     def forward_window(self, batch: dict, state=None, aux: bool = True) -> dict:

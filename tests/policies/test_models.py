@@ -384,3 +384,21 @@ def test_paper_config_and_parameter_counts():
     assert 10_000_000 < n < 30_000_000
     with pytest.raises(RimbenchError):
         dataclasses.replace(p, d_model=500)
+
+
+def test_episodic_history_does_not_outlive_its_episodes():
+    from rimbench.policies.episodic import EpisodicTransformer
+
+    torch.manual_seed(0)
+    model = EpisodicTransformer(TINY).eval()
+    batch = make_batch(TINY, T=5)
+    with torch.no_grad():
+        state = model.forward_window(batch)["state"]            # 2 slots, 5 steps each
+        state = model.reset_state(state, 0)
+        assert state[0].shape[1] == 5                          # slot 1 still needs them
+        logits_1, _ = model.step(step_obs(batch, 4), state)
+        state = model.reset_state(state, 1)
+        assert state[0].shape[1] == 0                          # nobody can attend to them
+        fresh, _ = model.step(step_obs(batch, 4), model.initial_state(2))
+        again, _ = model.step(step_obs(batch, 4), state)
+    assert torch.allclose(fresh, again, atol=1e-6)
