@@ -4,7 +4,7 @@
 
 Each (model, config) runs in a fresh subprocess: one episode of `--steps` inference steps at
 batch 1 on random features (weights random: latency does not depend on them), timing every
-model step; printed are the median ms over a few steps around steps 1, 100, 250 and 500, and
+model step; printed are the median ms over the 11 steps around steps 1, 100, 250 and 500, and
 the process's peak resident memory above what the same process held before building the
 model (CPU) or torch's peak allocated memory (CUDA). The GRU is the constant-cost baseline
 measured in the same run; RIM's cost should stay flat while the episodic transformer, which
@@ -60,7 +60,7 @@ def measure(kind: str, config: str, steps: int, threads: int, device: str) -> di
     at = {}
     for p in PROBES:
         if p <= steps:
-            window = times[max(0, p - 3): p + 2]    # steps p-2 .. p+2 (1-based p)
+            window = times[max(0, p - 6): p + 5]    # steps p-5 .. p+5 (1-based p): median of 11
             at[str(p)] = statistics.median(window)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda"
             else max(0.0, _rss_mb() - before))
