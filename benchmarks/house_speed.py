@@ -5,7 +5,8 @@
 Cold builds use an empty temporary cache (the shipped convex decompositions still apply,
 as on a fresh machine); cached loads read the house folder back. Frame rates are RGB-D at
 160x120 from the TIAGo++ camera (tiago-d435-tilt20) at navigable poses inside the house,
-next to raw mjr_render + mjr_readPixels of the same model in the same run.
+next to raw mjr_render + mjr_readPixels of the same model in the same run (raw draws every
+geom; rimbench's renderer leaves out the geoms outside the camera's view frustum).
 """
 
 from __future__ import annotations

@@ -44,11 +44,29 @@ def _gl_context(width: int, height: int):
     return context
 
 
-class Renderer:
-    """Renders one model's cameras at a fixed size; reuse it, contexts are costly to create."""
+# Geoms outside a model camera's view are moved to this group (hidden by MjvOption's
+# defaults) while the scene is built, then put back.
+_CULLED_GROUP = 5
+# Frustum slack: culling only has to be conservative (a kept geom costs time, a dropped
+# visible one would change the picture).
+_FRUSTUM_MARGIN = 1.15
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int = 20000):
+
+class Renderer:
+    """Renders one model's cameras at a fixed size; reuse it, contexts are costly to create.
+
+    For a model camera, geoms whose bounding sphere lies outside the camera's view frustum are
+    left out of the scene (view-frustum culling): the picture is the same (no shadows or
+    reflections could show them) and a furnished house renders about twice as fast on a
+    software rasteriser, where every drawn geom costs. `cull=False` draws everything.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, max_geom: int = 20000,
+                 cull: bool = True):
         self.model, self.width, self.height = model, width, height
+        self.cull = bool(cull)
+        self._groups = model.geom_group.copy()
+        self._always = model.geom_rbound <= 0          # planes (infinite) are always drawn
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, height)
         global _current
@@ -110,8 +128,16 @@ class Renderer:
         """RGB and (optionally) metric depth from one pass; segmentation costs a second pass."""
         self.make_current()
         view = self.camera(camera)
-        mujoco.mjv_updateScene(self.model, data, self._option, None, view,
-                               mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        culled = self.cull and view.type == mujoco.mjtCamera.mjCAMERA_FIXED
+        if culled:
+            self.model.geom_group[:] = np.where(self._in_view(data, view.fixedcamid), self._groups,
+                                                _CULLED_GROUP)
+        try:
+            mujoco.mjv_updateScene(self.model, data, self._option, None, view,
+                                   mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        finally:
+            if culled:
+                self.model.geom_group[:] = self._groups
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(self._rgb, self._zbuf if depth else None, self._rect, self._context)
         frame = Frame(rgb=self._rgb[::-1].copy())  # OpenGL rows run bottom-up
@@ -129,6 +155,27 @@ class Renderer:
         if segmentation:
             frame.segmentation = self._segmentation()
         return frame
+
+    def _in_view(self, data: mujoco.MjData, camera_id: int) -> np.ndarray:
+        """Per geom: may its bounding sphere intersect the camera's view frustum?"""
+        m = self.model
+        rel = data.geom_xpos - data.cam_xpos[camera_id]
+        axes = data.cam_xmat[camera_id].reshape(3, 3)       # columns: right, up, backward
+        x, y, z = rel @ axes[:, 0], rel @ axes[:, 1], -(rel @ axes[:, 2])
+        if m.cam_sensorsize[camera_id].any():
+            fx, fy = m.cam_intrinsic[camera_id, :2]
+            cx, cy = np.abs(m.cam_intrinsic[camera_id, 2:4])
+            tan_x = (m.cam_sensorsize[camera_id, 0] / 2 + cx) / fx
+            tan_y = (m.cam_sensorsize[camera_id, 1] / 2 + cy) / fy
+        else:
+            tan_y = np.tan(np.radians(m.cam_fovy[camera_id]) / 2)
+            tan_x = tan_y * self.width / self.height
+        tan_x, tan_y = tan_x * _FRUSTUM_MARGIN, tan_y * _FRUSTUM_MARGIN
+        r = m.geom_rbound
+        sx, sy = np.sqrt(1 + tan_x ** 2), np.sqrt(1 + tan_y ** 2)
+        inside = ((z >= -r) & (np.abs(x) - z * tan_x <= r * sx)
+                  & (np.abs(y) - z * tan_y <= r * sy))
+        return inside | self._always
 
     def _segmentation(self) -> np.ndarray:
         scene = self._scene
