@@ -2,8 +2,10 @@
 
     python benchmarks/env_speed.py [--benchmark objectnav-tiago] [--steps 500]
 
-One process, then two workers (gymnasium AsyncVectorEnv), then raw mjr_render +
-mjr_readPixels of the same world model (no env logic at all), all in the same run.
+One process, then two workers (gymnasium AsyncVectorEnv), then the poses of the
+one-process run rendered again without the env: by rimbench's renderer (view-frustum
+culling, metric depth) and by raw mjr_render + mjr_readPixels of every geom, all in the
+same run. The env's overhead is measured against rimbench's renderer on the same frames.
 """
 
 from __future__ import annotations
@@ -39,9 +41,11 @@ def main() -> None:
 
     env = ObjectNavEnv(benchmark, "val", episodes=path)
     env.reset(options={"episode_index": 0})
+    poses = []
     start = time.perf_counter()
     for action in actions:
         _, _, terminated, truncated, _ = env.step(int(action))
+        poses.append(env.pose)
         if terminated or truncated:
             env.reset(options={"episode_index": 0})
     single = args.steps / (time.perf_counter() - start)
@@ -52,9 +56,15 @@ def main() -> None:
     rect = mujoco.MjrRect(0, 0, cam.width, cam.height)
     rgb = np.empty((cam.height, cam.width, 3), np.uint8)
     zbuf = np.empty((cam.height, cam.width), np.float32)
+    start = time.perf_counter()
+    for pose in poses:
+        world.set_base_pose(*pose)
+        renderer.render(world.data, world.camera_id, depth_range=cam.depth_range)
+    rendered = args.steps / (time.perf_counter() - start)
     renderer.make_current()
     start = time.perf_counter()
-    for _ in range(args.steps):
+    for pose in poses:
+        world.set_base_pose(*pose)
         mujoco.mjv_updateScene(world.model, world.data, renderer._option, None, view,
                                mujoco.mjtCatBit.mjCAT_ALL, renderer._scene)
         mujoco.mjr_render(rect, renderer._scene, renderer._context)
@@ -74,8 +84,9 @@ def main() -> None:
     vec.close()
 
     print(f"{benchmark.name}, RGB-D {cam.width}x{cam.height}, {args.steps} steps")
-    print(f"  raw render (same house, no env)  {raw:7.1f} frames/s")
-    print(f"  env, 1 process                    {single:7.1f} steps/s  (overhead {1 - single / raw:.0%} of raw)")
+    print(f"  raw render, every geom (no env)    {raw:7.1f} frames/s")
+    print(f"  rimbench renderer (no env)         {rendered:7.1f} frames/s")
+    print(f"  env, 1 process                    {single:7.1f} steps/s  (overhead {1 - single / rendered:.0%} of the renderer)")
     print(f"  env, 2 workers (AsyncVectorEnv)   {double:7.1f} steps/s")
 
 
