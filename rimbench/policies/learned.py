@@ -23,12 +23,10 @@ from rimbench.errors import RimbenchError
 from rimbench.policies.base import Policy, PolicyContext
 from rimbench.resources import data_path
 
-CHECKPOINT_DIR = ("checkpoints",)
-
 
 def shipped_checkpoint(name: str):
     """baselines/checkpoints/NAME.safetensors (e.g. 'rim-cpu-small')."""
-    return data_path("baselines", *CHECKPOINT_DIR, f"{name}.safetensors")
+    return data_path("baselines", "checkpoints", f"{name}.safetensors")
 
 
 class LearnedPolicy(Policy):
@@ -77,8 +75,6 @@ class LearnedPolicy(Policy):
 
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""
-        from rimbench.policies.models import CollisionMask
-
         while self.num_envs < batch:
             self.num_envs += 1
             self.mask.blocked.append(set())
@@ -89,7 +85,6 @@ class LearnedPolicy(Policy):
             self.last_pose.append(None)
             self.last_logits.append(None)
         self.state = _concat_state(self.model, self.state, batch)
-        assert isinstance(self.mask, CollisionMask)
 
     def reset(self, index: int, objectgoal: int) -> None:
         if index >= self.num_envs:
