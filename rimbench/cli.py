@@ -376,7 +376,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, t
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
-              help="also write the best checkpoint here with float16 weights (how baselines/ ships them)")
+              help="also write the best checkpoint here as an inference model in float16 (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
                   no_agent_pose, aux, seed, threads, export):

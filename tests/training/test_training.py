@@ -240,7 +240,7 @@ def test_checkpoint_of_another_kind_is_refused(checkpoints):
         make_policy("rim", context, checkpoint=str(checkpoints["gru"]))
 
 
-def test_exported_checkpoint_is_half_size_and_acts_the_same(checkpoints, tmp_path):
+def test_exported_checkpoint_is_small_and_acts_the_same(checkpoints, tmp_path):
     from safetensors.torch import load_file
 
     from rimbench.policies.models import load_checkpoint
@@ -252,6 +252,8 @@ def test_exported_checkpoint_is_half_size_and_acts_the_same(checkpoints, tmp_pat
     assert dst.stat().st_size < 0.6 * src.stat().st_size
     a, b = load_checkpoint(src), load_checkpoint(dst)
     assert next(b.parameters()).dtype == torch.float32
+    assert b.map_head is None and a.map_head is not None          # inference model only
+    assert b.checkpoint_extra["trained_config"] == a.config.to_dict()
     g = torch.Generator().manual_seed(0)
     cfg = a.config
     obs = {"rgb": torch.randn(8, cfg.rgb_dim, generator=g), "depth": torch.randn(8, cfg.depth_dim, generator=g),
