@@ -298,10 +298,13 @@ def demos():
 @click.option("--encoder", default="small-cnn", show_default=True,
               help="frozen encoder: small-cnn, FILE.safetensors or clip-rn50:WEIGHTS")
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--perturb", type=float, default=0.0, show_default=True,
+              help="DART noise: probability that a step runs another move/turn than the expert's "
+                   "(labels stay the expert's)")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @user_errors
-def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, out):
+def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb, out):
     """Collect expert demonstrations (resumable: re-run the same command to continue)."""
     import shlex
     import sys
@@ -311,7 +314,7 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     out = out or f"demos/{benchmark_name}-{split}-{expert}"
     demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
                              expert=expert, workers=workers, per_house=per_house, encoder=encoder,
-                             seed=seed, command="rimbench " + shlex.join(sys.argv[1:]))
+                             seed=seed, perturb=perturb, command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
 

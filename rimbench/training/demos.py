@@ -10,8 +10,10 @@ run with another configuration is refused.
 A shard (`house_<seed>.npz`) holds every step of its episodes, concatenated, with `offsets`
 (E + 1) into them. Step t pairs the observation before action t with action t:
 
-    action (int8), gps (2, f32), compass (f32, radians), tilt (f32, deg), collided (bool:
-    a blocked move_forward), position (2, f32, world) and yaw (f32) for plots,
+    action (int8, executed), label (int8, the expert's choice: the training target; it
+    differs from action on the steps `perturb` replaced), gps (2, f32), compass (f32,
+    radians), tilt (f32, deg), collided (bool: a blocked move_forward), position (2, f32,
+    world) and yaw (f32) for plots,
     rgb / depth: frozen-encoder features (float16), computed once here,
     map: the egocentric 2 x 48 x 48 obstacle / explored target after integrating o_t
          (np.packbits, 576 bytes),
@@ -58,6 +60,7 @@ class DemoConfig:
     seed: int = 0
     map_cells: int = MAP_CELLS
     map_cell_m: float = MAP_CELL_M
+    perturb: float = 0.0               # DART noise: P(a step runs another action than the expert's)
 
 
 # ----------------------------------------------------------------------------- one house
@@ -94,8 +97,9 @@ def _collect_house(job: _HouseJob) -> dict:
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
     mapper = FBEPolicy(context)
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed)
+    rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
     num_categories = len(bench.categories)
-    columns: dict[str, list] = {k: [] for k in ("action", "gps", "compass", "tilt", "collided", "position",
+    columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided", "position",
                                                 "yaw", "rgb", "depth", "map", "presence", "area")}
     records, offsets = [], [0]
     for index in range(len(episode_set.episodes)):
@@ -116,7 +120,7 @@ def _collect_house(job: _HouseJob) -> dict:
             depths.append(obs["depth"])
             steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
 
-        demo = run_expert_episode(env, expert, index, on_step=record)
+        demo = run_expert_episode(env, expert, index, on_step=record, perturb=cfg.perturb, rng=rng)
         records.append({"episode_id": demo["episode_id"], "scene_id": demo["scene_id"],
                         "object_category": demo["object_category"],
                         "objectgoal": bench.categories.index(demo["object_category"]),
@@ -125,6 +129,7 @@ def _collect_house(job: _HouseJob) -> dict:
                         "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"]})
         rgb_feat, depth_feat = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
         columns["action"] += demo["actions"]
+        columns["label"] += demo["labels"]
         columns["collided"] += demo["collided"]
         columns["position"] += [np.asarray(p, np.float32) for p in demo["positions"]]
         columns["yaw"] += demo["yaws"]
@@ -141,6 +146,7 @@ def _collect_house(job: _HouseJob) -> dict:
     env.close()
     arrays = {
         "action": np.asarray(columns["action"], np.int8),
+        "label": np.asarray(columns["label"], np.int8),
         "gps": np.asarray(columns["gps"], np.float32).reshape(-1, 2),
         "compass": np.asarray(columns["compass"], np.float32),
         "tilt": np.asarray(columns["tilt"], np.float32),
@@ -178,8 +184,8 @@ def _read_manifest(out: Path) -> dict | None:
 
 def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train", episodes: int = 100,
                   expert: str = "explore", workers: int = 1, per_house: int = 10,
-                  encoder: str = "small-cnn", seed: int = 0, command: str | None = None,
-                  progress: bool = True) -> "DemoSet":
+                  encoder: str = "small-cnn", seed: int = 0, perturb: float = 0.0,
+                  command: str | None = None, progress: bool = True) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`."""
     from tqdm import tqdm
 
@@ -191,6 +197,8 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     if episodes < 1 or per_house < 1 or workers < 1:
         raise RimbenchError(f"demos: episodes={episodes}, per_house={per_house} and workers={workers} "
                             f"must be >= 1")
+    if not 0.0 <= perturb < 1.0:
+        raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
     get_benchmark(benchmark)
     make_expert(expert)                                   # a bad name fails before any work
     seeds = list(split_seeds(split))
@@ -200,11 +208,13 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                             f"split '{split}' has {len(seeds)} (raise --per-house)")
     enc = load_encoder(encoder)
     config = DemoConfig(benchmark=benchmark, split=split, expert=expert, per_house=per_house,
-                        encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed)
+                        encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed, perturb=perturb)
     out = Path(out)
     manifest = _read_manifest(out)
-    if manifest is not None and manifest["config"] != dataclasses.asdict(config):
-        diff = [k for k, v in dataclasses.asdict(config).items() if manifest["config"].get(k) != v]
+    # keys added later (perturb) read as their defaults in older manifests
+    old = {**dataclasses.asdict(DemoConfig()), **manifest["config"]} if manifest is not None else None
+    if old is not None and old != dataclasses.asdict(config):
+        diff = [k for k, v in dataclasses.asdict(config).items() if old.get(k) != v]
         raise RimbenchError(f"{out}: holds demos with another {', '.join(diff)}; pick another --out")
     done = {s["seed"]: s for s in (manifest or {}).get("shards", [])
             if (out / "shards" / s["shard"]).is_file()}
@@ -257,7 +267,8 @@ class DemoEpisode:
     """One demonstration with collided steps kept (see `training_sequence`)."""
 
     meta: dict
-    action: np.ndarray
+    action: np.ndarray                 # executed
+    label: np.ndarray                  # the expert's choice (the training target)
     gps: np.ndarray
     compass: np.ndarray
     collided: np.ndarray
@@ -302,7 +313,8 @@ class DemoSet:
             for e, meta in enumerate(records):
                 s = slice(int(off[e]), int(off[e + 1]))
                 self.episodes.append(DemoEpisode(
-                    meta=meta, action=data["action"][s].astype(np.int64), gps=data["gps"][s],
+                    meta=meta, action=data["action"][s].astype(np.int64),
+                    label=data.get("label", data["action"])[s].astype(np.int64), gps=data["gps"][s],
                     compass=data["compass"][s], collided=data["collided"][s], rgb=data["rgb"][s],
                     depth=data["depth"][s], map_bits=data["map"][s], presence_bits=data["presence"][s],
                     area=data["area"][s], position=data["position"][s], yaw=data["yaw"][s]))
@@ -315,7 +327,8 @@ class DemoSet:
         return self.episodes[0].area.shape[1] if self.episodes else 21
 
     def training_actions(self) -> list[np.ndarray]:
-        return [ep.action[ep.keep()] for ep in self.episodes if ep.meta["success"] > 0]
+        """The training targets (the expert's labels) of each successful demo."""
+        return [ep.label[ep.keep()] for ep in self.episodes if ep.meta["success"] > 0]
 
     def stats(self) -> dict:
         """Counts, success, path statistics and the inflection coefficient of the set."""
@@ -330,7 +343,9 @@ class DemoSet:
         geo = [e.meta["geodesic_distance"] for e in eps]
         ratio = [p / g for p, g in zip(path, geo) if g > 0]
         houses = len({e.meta["scene_id"] for e in eps})
+        perturbed = sum(int((e.label != e.action).sum()) for e in eps)
         return {"episodes": len(eps), "houses": houses, "steps": steps, "collided_steps": collided,
+                "perturbed_steps": perturbed,
                 "success": float(np.mean([e.meta["success"] for e in eps])) if eps else 0.0,
                 "mean_steps": steps / max(1, len(eps)),
                 "path_over_geodesic": float(np.mean(ratio)) if ratio else float("nan"),
@@ -354,7 +369,7 @@ class DemoSet:
 def demo_summary(demos: DemoSet) -> str:
     s = demos.stats()
     return (f"{s['episodes']} demos in {s['houses']} houses, {s['steps']} steps "
-            f"({s['collided_steps']} collided), success {s['success']:.3f}, "
+            f"({s['collided_steps']} collided, {s.get('perturbed_steps', 0)} perturbed), success {s['success']:.3f}, "
             f"{s['mean_steps']:.1f} steps per episode, path/geodesic {s['path_over_geodesic']:.2f}, "
             f"inflection coefficient {s['inflection_coefficient']:.2f}, {s['size_mb']} MB")
 

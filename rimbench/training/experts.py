@@ -41,12 +41,13 @@ policy, may read the env's privileged state (``env.house``, ``env.nav``, ``env.g
   from the expert's seed and the episode id); the env's depth noise follows the env's own
   seed (``run_expert_episode(..., seed=)``).
 - ``make_expert(name, seed=0, **options)``: "shortest" or "explore".
-- ``run_expert_episode(env, expert, episode_index, on_step=None, seed=None) -> dict``: one
+- ``run_expert_episode(env, expert, episode_index, on_step=None, seed=None, perturb=0, rng=None)``: one
   episode. Observations are not kept: ``on_step(obs, obs_info, action, info)`` is called
   after every step with the observation the action was chosen from and the info that came
   with it, the action and the info the env returned after it, so a caller (the demo
   recorder) encodes frames and builds targets as they come. The dict holds per step lists
-  (``actions``, ``positions`` (x, y) and ``yaws`` of ``env.pose`` when the action was chosen,
+  (``actions`` executed and ``labels`` the expert's choices, which differ only on the steps
+  ``perturb`` replaced, ``positions`` (x, y) and ``yaws`` of ``env.pose`` when the action was chosen,
   ``collided`` (a forward that left the pose unchanged), ``modes`` (what the expert was
   doing), ``act_seconds``) and the episode's outcome (``success``, ``spl``, ``soft_spl``,
   ``path_length``, ``distance_to_goal``, ``steps``, the final ``info``).
@@ -89,6 +90,9 @@ class Expert(abc.ABC):
     @abc.abstractmethod
     def act(self, env, obs: dict) -> int:
         """The action id for `obs`, the observation the env returned last."""
+
+    def executed(self, action: int) -> None:
+        """The env ran `action` instead of the one act() returned (a demo perturbation)."""
 
 
 def follower_action(env, obs: dict) -> int:
@@ -403,6 +407,11 @@ class ExploreExpert(Expert):
             slot.spin_left = self.spin_turns
             self._looking = room_id
 
+    def executed(self, action: int) -> None:
+        # FBE's blocked-move bookkeeping must judge the move that was really made
+        if self.mode != "follow":
+            self.slot.prev_action = int(action)
+
     def act(self, env, obs: dict) -> int:
         try:
             if self.mode == "follow":
@@ -447,15 +456,23 @@ def make_expert(name: str, seed: int = 0, **options) -> Expert:
 
 
 # -- episodes -------------------------------------------------------------------------------------
+PERTURBATIONS = (int(Action.MOVE_FORWARD), int(Action.TURN_LEFT), int(Action.TURN_RIGHT))
+
 def run_expert_episode(env, expert: Expert, episode_index: int,
                        on_step: Callable[[dict, dict, int, dict], None] | None = None,
-                       seed: int | None = None) -> dict:
+                       seed: int | None = None, perturb: float = 0.0,
+                       rng: np.random.Generator | None = None) -> dict:
     """Run one episode of `env` (episode `episode_index` of its set) with `expert`.
 
     on_step(obs, obs_info, action, info) is called after each step: obs is the observation the
-    action was chosen from, obs_info the info that came with it, info what env.step returned
-    after it. seed, when given, seeds the env's
-    reset (its depth noise). Returns the per step lists and the outcome (module docstring).
+    action was chosen from, obs_info the info that came with it, action the one executed, info
+    what env.step returned after it. seed, when given, seeds the env's reset (its depth noise).
+
+    perturb > 0 injects noise as in DART (Laskey et al. 2017): with that probability per step
+    the env runs another move/turn than the expert's (never in a look-around, never instead
+    of stop), drawn from `rng`. ``labels`` keeps the expert's own choices, the training targets:
+    a policy then also learns how the expert recovers from states off its path. Returns the
+    per step lists and the outcome (module docstring).
     """
     obs, info = env.reset(seed=seed, options={"episode_index": int(episode_index)})
     expert.reset(env, obs)
@@ -464,13 +481,19 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
            "episode_id": episode.episode_id, "scene_id": episode.scene_id,
            "object_category": episode.object_category,
            "geodesic_distance": float(episode.info.get("geodesic_distance", info["distance_to_goal"])),
-           "actions": [], "positions": [], "yaws": [], "collided": [], "modes": [],
+           "actions": [], "labels": [], "positions": [], "yaws": [], "collided": [], "modes": [],
            "act_seconds": []}
+    if perturb > 0 and rng is None:
+        raise ValueError("run_expert_episode: perturb > 0 needs an rng")
     while True:
         x, y, yaw = env.pose
         t0 = time.perf_counter()
-        action = int(expert.act(env, obs))
+        label = action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
+        if perturb > 0 and action != Action.STOP and expert.mode != "look" and rng.random() < perturb:
+            action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
+            expert.executed(action)
+        out["labels"].append(label)
         obs_info = info
         next_obs, _, terminated, truncated, info = env.step(action)
         nx, ny, _ = env.pose

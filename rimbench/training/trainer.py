@@ -107,8 +107,9 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
         keep = ep.keep()
         if keep.size == 0:
             continue
-        action = ep.action[keep]
-        prev = np.concatenate([[num_actions], action[:-1]])       # "none" at step 0
+        action = ep.label[keep]                                   # the expert's choices
+        # the policy is fed what it really did last ("none" at step 0)
+        prev = np.concatenate([[num_actions], ep.action[keep][:-1]])
         out.append(Sequence(
             goal=int(ep.meta["objectgoal"]), rgb=ep.rgb[keep], depth=ep.depth[keep],
             gps=ep.gps[keep], compass=ep.compass[keep], action=action, prev_action=prev,
