@@ -365,7 +365,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, t
 @click.option("--policy", type=click.Choice(["rim", "gru", "episodic"]), required=True)
 @click.option("--config", "config_name", default="cpu-small", show_default=True,
               help="training config: cpu-small, paper or tiny")
-@click.option("--demos", "demo_dir", default="demos/objectnav-tiago-train-explore", show_default=True,
+@click.option("--demos", "demo_dir", default="demos/objectnav-tiago-train-explore-dart", show_default=True,
               type=click.Path(file_okay=False))
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="run folder (default runs/POLICY-CONFIG)")

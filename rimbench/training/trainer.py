@@ -62,7 +62,7 @@ class TrainConfig:
 
 TRAIN_CONFIGS = {
     "paper": TrainConfig(),
-    "cpu-small": TrainConfig(model="cpu-small", epochs=12, batch=16, window=64, lr=1e-3, warmup=100),
+    "cpu-small": TrainConfig(model="cpu-small", epochs=6, batch=16, window=64, lr=1e-3, warmup=100),
     "tiny": TrainConfig(model="tiny", epochs=40, batch=4, window=16, lr=1e-2, warmup=5, val_fraction=0.0),
 }
 

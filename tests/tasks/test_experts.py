@@ -190,3 +190,23 @@ def test_explore_needs_the_semantic_observation(env):
     obs = {k: v for k, v in obs.items() if k != "semantic"}
     with pytest.raises(RimbenchError, match="semantic=True"):
         expert.reset(env, obs)
+
+
+def test_perturbed_explore_recovers_and_keeps_its_own_labels(env, demos):
+    k = next(k for k, d in enumerate(demos["explore"]) if not d["goal_visible_at_start"])
+    runs = [run_expert_episode(env, make_expert("explore", seed=0), EPISODES[k], perturb=0.3,
+                               rng=np.random.default_rng(5)) for _ in range(2)]
+    demo = runs[0]
+    assert runs[1]["actions"] == demo["actions"]                  # seeded: reproducible
+    assert demo["success"] == 1.0 and demo["actions"][-1] == Action.STOP
+    actions, labels = np.array(demo["actions"]), np.array(demo["labels"])
+    changed = np.flatnonzero(actions != labels)
+    assert 0.1 < len(changed) / len(actions) < 0.4
+    modes = np.array(demo["modes"])
+    # never during a look-around, never instead of (or as) stop
+    assert (modes[changed] != "look").all()
+    assert (labels[changed] != Action.STOP).all() and (actions[changed] != Action.STOP).all()
+    # the perturbations moved it off the unperturbed path
+    assert demo["positions"] != demos["explore"][k]["positions"][: len(demo["positions"])]
+    with pytest.raises(ValueError, match="rng"):
+        run_expert_episode(env, make_expert("explore"), EPISODES[k], perturb=0.2)

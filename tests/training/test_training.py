@@ -102,6 +102,27 @@ def test_demo_collection_resumes_and_refuses_another_config(demo_dir, encoder_fi
                       expert="explore", encoder=encoder_file, progress=False)
 
 
+def test_perturbed_demos_train_on_the_expert_labels(tmp_path, encoder_file):
+    from rimbench.training.trainer import training_sequences
+
+    out = tmp_path / "dart"
+    demos = collect_demos(out, benchmark=BENCH, split="val", episodes=2, per_house=2, expert="shortest",
+                          encoder=encoder_file, perturb=0.3, progress=False)
+    assert demos.stats()["perturbed_steps"] > 0 and demos.stats()["success"] == 1.0
+    seqs = training_sequences(demos, 2.0, 4, with_map=False)
+    for ep, seq in zip(demos.episodes, seqs):
+        keep = ep.keep()
+        assert (seq.action == ep.label[keep]).all()                 # targets: the expert's choices
+        assert (seq.prev_action[1:] == ep.action[keep][:-1]).all()  # inputs: what was executed
+        assert (ep.label != ep.action).any()
+    with pytest.raises(RimbenchError, match="another perturb"):
+        collect_demos(out, benchmark=BENCH, split="val", episodes=2, per_house=2, expert="shortest",
+                      encoder=encoder_file, perturb=0.1, progress=False)
+    with pytest.raises(RimbenchError, match="perturb=1.5"):
+        collect_demos(tmp_path / "bad", benchmark=BENCH, split="val", episodes=2, expert="shortest",
+                      encoder=encoder_file, perturb=1.5, progress=False)
+
+
 def test_demo_set_errors(tmp_path):
     with pytest.raises(RimbenchError, match="not a demo folder"):
         DemoSet(tmp_path)
