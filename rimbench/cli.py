@@ -245,9 +245,12 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
 @click.option("--video", is_flag=True, help="also write MP4s of the camera beside the map")
 @click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
               help="rim/gru/episodic: a trained checkpoint instead of the shipped one")
+@click.option("--lidar-guard", type=float, default=None,
+              help="rim/gru/episodic on a robot with a lidar: no move_forward while it sees an "
+                   "obstacle in the path closer than this (m; default 0.5, 0 = off)")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, **camera):
+        video, checkpoint, lidar_guard, **camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -263,7 +266,8 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                        split=split, episodes=episode_count, workers=workers,
                        camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
                        plots=plots, video=video,
-                       policy_kwargs={"checkpoint": checkpoint} if checkpoint else None)
+                       policy_kwargs={k: v for k, v in (("checkpoint", checkpoint),
+                                                        ("lidar_guard", lidar_guard)) if v is not None} or None)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))

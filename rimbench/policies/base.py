@@ -28,7 +28,7 @@ from rimbench.errors import RimbenchError
 from rimbench.sim.camera import CameraSpec
 
 # The env options a policy may ask for in `needs`, and the observation each one adds.
-NEEDS = {"semantic": "semantic", "expert": "expert_action"}
+NEEDS = {"semantic": "semantic", "expert": "expert_action", "lidar": "lidar"}
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,7 @@ class PolicyContext:
     seed: int = 0
     robot_radius: float = 0.18         # footprint radius used for navigability (m)
     camera_forward_m: float = 0.0      # optical centre ahead of the base centre at the initial tilt (m)
+    lidar_angles: tuple[float, ...] = ()   # the 2D lidar's ray directions from the heading (rad); () none
 
     @classmethod
     def from_benchmark(cls, benchmark, camera: CameraSpec | None = None, num_envs: int = 1,
@@ -78,7 +79,8 @@ class PolicyContext:
                    tilt_angle_deg=bench.tilt_angle_deg, max_steps=bench.max_steps,
                    success_distance=bench.success_distance, num_envs=int(num_envs),
                    seed=int(seed), robot_radius=float(embodiment.radius),
-                   camera_forward_m=forward)
+                   camera_forward_m=forward,
+                   lidar_angles=tuple(embodiment.lidar.angles()) if embodiment.lidar else ())
 
     def replace(self, **changes) -> "PolicyContext":
         return dataclasses.replace(self, **changes)

@@ -11,6 +11,13 @@ argmax. The collision rule of the reference card: if the last move/turn left the
 unchanged, that action is masked and the next best is taken from the *same* logits (the model
 is not run, the step counter and previous action do not advance); masks accumulate while
 collisions continue and reset after a successful move (rimbench.policies.models.CollisionMask).
+
+On a robot with a 2D lidar (the TIAGo++) the paper's real-robot rule also applies
+(`LidarGuard`, reference card section 3): a predicted move_forward is not taken while the
+lidar sees something in the robot's path closer than `lidar_guard` m (0.5); the next best
+action is taken instead. The head camera, 1.2 m up and tilted 20 deg down, does not see the
+floor within about 1.4 m, so low furniture right in front is invisible to the policy.
+`lidar_guard=0` turns the rule off.
 """
 
 from __future__ import annotations
@@ -34,7 +41,7 @@ class LearnedPolicy(Policy):
     default_checkpoint: ClassVar[str] = ""
 
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
-                 threads: int | None = None):
+                 threads: int | None = None, lidar_guard: float = 0.5):
         import torch
 
         from rimbench.policies.encoders import load_encoder
@@ -72,6 +79,12 @@ class LearnedPolicy(Policy):
         self.prev_action = np.full(self.num_envs, cfg.num_actions, np.int64)   # "none"
         self.last_pose: list[np.ndarray | None] = [None] * self.num_envs
         self.last_logits = [None] * self.num_envs
+        if lidar_guard < 0:
+            raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
+        self.guard = None
+        if lidar_guard > 0 and context.lidar_angles:
+            self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
+            self.needs = frozenset({"lidar"})
 
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""
@@ -84,6 +97,8 @@ class LearnedPolicy(Policy):
             self.prev_action = np.append(self.prev_action, self.model.config.num_actions)
             self.last_pose.append(None)
             self.last_logits.append(None)
+            if self.guard is not None:
+                self.guard.turn.append(None)
         self.state = _concat_state(self.model, self.state, batch)
 
     def reset(self, index: int, objectgoal: int) -> None:
@@ -91,6 +106,8 @@ class LearnedPolicy(Policy):
             self._grow(index + 1)
         self.state = self.model.reset_state(self.state, index)
         self.mask.reset(index)
+        if self.guard is not None:
+            self.guard.turn[index] = None
         self.goal[index] = int(objectgoal)
         self.step_index[index] = 0
         self.prev_action[index] = self.model.config.num_actions
@@ -135,9 +152,52 @@ class LearnedPolicy(Policy):
             for k, i in enumerate(run):
                 self.last_logits[i] = logits[k].clone()
                 actions[i] = self.mask.choose(i, logits[k])
+                if self.guard is not None:
+                    actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
+                                                   logits[k], self.mask)
                 self.prev_action[i] = actions[i]
                 self.step_index[i] += 1
         return actions
+
+
+class LidarGuard:
+    """Vetoes move_forward while the 2D lidar sees an obstacle in the robot's path.
+
+    A return counts when it lies ahead, within the footprint's half-width of the heading
+    line, closer than `range_m` (measured from the lidar, along the heading). On a veto the
+    next best action is taken from the same logits; while the vetoes go on, the turn first
+    chosen is kept, so the robot turns away from the obstacle instead of swinging between
+    left and right (the model tends to want forward again after each turn).
+    """
+
+    def __init__(self, angles, radius: float, range_m: float = 0.5, num_envs: int = 1):
+        a = np.asarray(angles, np.float64)
+        self.cos, self.sin = np.cos(a), np.sin(a)
+        self.radius, self.range_m = float(radius), float(range_m)
+        self.turn: list[int | None] = [None] * num_envs
+
+    def blocked(self, ranges) -> bool:
+        r = np.asarray(ranges, np.float64)
+        with np.errstate(invalid="ignore"):
+            hit = np.isfinite(r) & (self.cos > 0) & (np.abs(r * self.sin) < self.radius)
+            return bool((r[hit] * self.cos[hit] < self.range_m).any())
+
+    def filter(self, index: int, action: int, ranges, logits, mask) -> int:
+        """The action to take instead of `action` (chosen by `mask` from `logits`)."""
+        from rimbench.tasks.actions import Action
+
+        if not self.blocked(ranges):
+            self.turn[index] = None
+            return action
+        if action != Action.MOVE_FORWARD:
+            return action
+        keep = self.turn[index]
+        if keep is not None and keep not in mask.blocked[index]:
+            mask.last_action[index] = keep
+            return keep
+        action = mask.choose(index, logits, also=frozenset({int(Action.MOVE_FORWARD)}))
+        self.turn[index] = action if action in (Action.TURN_LEFT, Action.TURN_RIGHT) else None
+        return action
 
 
 # -- per-slot model state: a tensor (B, ...) or a tuple of them (the episodic history) ---------

@@ -434,8 +434,9 @@ class CollisionMask:
             self.blocked[i] = set()
             self.last_action[i] = None
 
-    def choose(self, index: int, logits) -> int:
-        a = masked_argmax(logits, self.blocked[index])
+    def choose(self, index: int, logits, also: frozenset[int] = frozenset()) -> int:
+        """The best action not blocked (nor in `also`), remembered as the slot's last action."""
+        a = masked_argmax(logits, self.blocked[index] | also)
         self.last_action[index] = a
         return a
 

@@ -83,7 +83,7 @@ class ObjectNavEnv(gym.Env):
 
     def __init__(self, benchmark: str | Benchmark = "objectnav-tiago", split: str = "val",
                  camera: CameraSpec | dict | None = None, episodes=None, semantic: bool = False,
-                 expert: bool = False, render_mode: str | None = None):
+                 expert: bool = False, render_mode: str | None = None, lidar: bool = False):
         self.benchmark = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
         self.split = split
         if isinstance(camera, CameraSpec):
@@ -96,6 +96,9 @@ class ObjectNavEnv(gym.Env):
             raise RimbenchError(f"episodes are for benchmark {self.episode_set.benchmark}, not "
                                 f"{self.benchmark.name}")
         self.semantic, self.expert, self.render_mode = semantic, expert, render_mode
+        if lidar and self.embodiment.lidar is None:
+            raise RimbenchError(f"lidar=True: robot {self.embodiment.name} has no lidar")
+        self.lidar = bool(lidar)
         self.categories = self.benchmark.categories
         h, w = self.camera.height, self.camera.width
         obs = {"rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
@@ -107,6 +110,8 @@ class ObjectNavEnv(gym.Env):
             obs["semantic"] = spaces.Box(-1, len(self.categories) - 1, (h, w, 1), np.int32)
         if expert:
             obs["expert_action"] = spaces.Box(0, NUM_ACTIONS - 1, (1,), np.int64)
+        if self.lidar:
+            obs["lidar"] = spaces.Box(0.0, np.inf, (self.embodiment.lidar.rays,), np.float32)
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(NUM_ACTIONS)
         self._scene_id: str | None = None
@@ -233,6 +238,8 @@ class ObjectNavEnv(gym.Env):
         if self.expert:
             obs["expert_action"] = np.array([int(self.follower.action(self._position, self._yaw))],
                                             dtype=np.int64)
+        if self.lidar:
+            obs["lidar"] = self.world.lidar_ranges().astype(np.float32)
         return obs
 
     def _info(self) -> dict:

@@ -398,11 +398,11 @@ class _VideoRecorder:
 # Env runners: one in-process env, or an AsyncVectorEnv
 # ------------------------------------------------------------------------------------------
 
-def _make_env(benchmark, split, camera, episodes, semantic, expert):
+def _make_env(benchmark, split, camera, episodes, semantic, expert, lidar=False):
     from rimbench.tasks.env import ObjectNavEnv
 
     return ObjectNavEnv(benchmark=benchmark, split=split, camera=camera, episodes=episodes,
-                        semantic=semantic, expert=expert)
+                        semantic=semantic, expert=expert, lidar=lidar)
 
 
 def _make_worker_env(*args):
@@ -692,7 +692,7 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
     from tqdm import tqdm
 
     needs = frozenset(getattr(agent, "needs", frozenset()))
-    semantic, expert = "semantic" in needs, "expert" in needs
+    semantic, expert, lidar = "semantic" in needs, "expert" in needs, "lidar" in needs
     selected_ids = {e.episode_id for e in selected}
     done = [finished[i] for i in finished if i in selected_ids]
     bar = tqdm(total=len(selected), initial=len(done), unit="ep", disable=not progress,
@@ -713,10 +713,10 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
     try:
         if n_envs == 1:
             runner = _SingleRunner(_make_env(bench, split, camera_spec, episode_set, semantic,
-                                             expert))
+                                             expert, lidar))
         else:
             runner = _VectorRunner([functools.partial(_make_worker_env, bench, split, camera_spec,
-                                                      str(episode_path), semantic, expert)
+                                                      str(episode_path), semantic, expert, lidar)
                                     for _ in range(n_envs)])
         queues = [deque(share) for share in _share(pending, n_envs)]
         current: list[dict | None] = [None] * n_envs

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from rimbench.errors import RimbenchError
 from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.env import ENV_ID, ObjectNavEnv
@@ -188,4 +189,19 @@ def test_oracle_on_the_committed_val_episodes(name):
                 break
         results.append(info["success"])
     assert np.mean(results) >= 0.98
+    env.close()
+
+
+def test_lidar_observation_on_request(episode_file):
+    name, _ = episode_file
+    if name == "objectnav-habitat":     # the Habitat agent has no lidar
+        with pytest.raises(RimbenchError, match="no lidar"):
+            _env(episode_file, lidar=True)
+        return
+    env = _env(episode_file, lidar=True)
+    obs, _ = env.reset(options={"episode_index": 0})
+    assert env.observation_space["lidar"].contains(obs["lidar"])
+    assert np.array_equal(obs["lidar"], env.world.lidar_ranges().astype(np.float32))
+    assert np.isfinite(obs["lidar"]).any() and (obs["lidar"][np.isfinite(obs["lidar"])] > 0.05).all()
+    assert "lidar" not in _env(episode_file).reset(options={"episode_index": 0})[0]
     env.close()

@@ -285,3 +285,44 @@ def test_exported_checkpoint_is_small_and_acts_the_same(checkpoints, tmp_path):
         la, _ = a.step(obs, a.initial_state(8))
         lb, _ = b.step(obs, b.initial_state(8))
     assert torch.allclose(la, lb, atol=2e-2)
+
+
+def test_lidar_guard_vetoes_forward_and_keeps_turning_one_way(checkpoints):
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+
+    angles = np.radians(np.linspace(-110, 110, 111))
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False).replace(
+        lidar_angles=tuple(angles), robot_radius=0.27)
+    with np.errstate(divide="ignore"):
+        wall = np.where(np.cos(angles) > 0.05, 0.3 / np.cos(angles), np.inf)   # 0.3 m ahead
+    side = np.where(np.abs(angles - np.pi / 2) < 0.02, 0.3, np.inf)            # 0.3 m to the left
+    clear = np.full(len(angles), np.inf)
+    best = {"logits": None}
+
+    def act(policy, ranges, step):
+        obs = {"rgb": np.zeros((1, 48, 64, 3), np.uint8), "depth": np.ones((1, 48, 64, 1), np.float32),
+               "gps": np.zeros((1, 2), np.float32),
+               "compass": np.full((1, 1), 0.5 * step, np.float32),       # a new pose: no collision
+               "objectgoal": np.array([[3]]), "lidar": ranges[None].astype(np.float32)}
+        return int(policy.act(obs)[0])
+
+    policy = make_policy("rim", context, checkpoint=str(checkpoints["rim"]))
+    assert policy.needs == {"lidar"}
+    real_step = policy.model.step
+    policy.model.step = lambda o, s: (torch.tensor([best["logits"]]), real_step(o, s)[1])
+    policy.reset(0, 3)
+    best["logits"] = [0.0, 5.0, 3.0, 4.0, 1.0, 1.0]      # forward, then right, then left
+    assert act(policy, wall, 0) == Action.TURN_RIGHT
+    best["logits"] = [0.0, 5.0, 4.0, 3.0, 1.0, 1.0]      # now left is the next best ...
+    assert act(policy, wall, 1) == Action.TURN_RIGHT     # ... but it keeps turning right
+    assert act(policy, clear, 2) == Action.MOVE_FORWARD
+    assert act(policy, wall, 3) == Action.TURN_LEFT      # a new veto takes the next best again
+    assert act(policy, side, 4) == Action.MOVE_FORWARD   # beside the path: no veto
+    off = make_policy("rim", context, checkpoint=str(checkpoints["rim"]), lidar_guard=0)
+    assert off.needs == frozenset()
+    off.model.step = policy.model.step
+    off.reset(0, 3)
+    assert act(off, wall, 0) == Action.MOVE_FORWARD
+    with pytest.raises(RimbenchError, match="lidar_guard"):
+        make_policy("rim", context, checkpoint=str(checkpoints["rim"]), lidar_guard=-1)
