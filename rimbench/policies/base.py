@@ -4,8 +4,9 @@ A policy acts on a batch of environments: `reset(index, objectgoal)` says a new 
 started in batch slot `index`, `act(observations)` gets every observation with a leading
 batch dimension B and returns B int64 actions (rimbench.tasks.actions ids). A policy sees
 only the observations and the PolicyContext (no simulator state); a policy that needs an
-optional observation (`semantic`, `expert_action`) names it in `needs` so the runner builds
-the env with it.
+optional observation (`semantic`, `expert_action`, `lidar`) names it in `needs` so the runner
+builds the env with it (an instance may narrow its class's `needs`: the learned policies ask
+for the lidar only on a robot that has one).
 
 Policies are found by name (`policy_names()`) or by a "package.module:ClassName" path, so
 users evaluate their own policy without touching rimbench. A registry entry is a class or
