@@ -99,8 +99,9 @@ def _collect_house(job: _HouseJob) -> dict:
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
     num_categories = len(bench.categories)
-    columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided", "position",
-                                                "yaw", "rgb", "depth", "map", "presence", "area")}
+    columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided",
+                                                "position", "yaw", "rgb", "depth", "map", "presence",
+                                                "area")}
     records, offsets = [], [0]
     for index in range(len(episode_set.episodes)):
         rgbs, depths, steps = [], [], []

@@ -458,6 +458,7 @@ def make_expert(name: str, seed: int = 0, **options) -> Expert:
 # -- episodes -------------------------------------------------------------------------------------
 PERTURBATIONS = (int(Action.MOVE_FORWARD), int(Action.TURN_LEFT), int(Action.TURN_RIGHT))
 
+
 def run_expert_episode(env, expert: Expert, episode_index: int,
                        on_step: Callable[[dict, dict, int, dict], None] | None = None,
                        seed: int | None = None, perturb: float = 0.0,
