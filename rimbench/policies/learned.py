@@ -29,6 +29,7 @@ import numpy as np
 from rimbench.errors import RimbenchError
 from rimbench.policies.base import Policy, PolicyContext
 from rimbench.resources import data_path
+from rimbench.tasks.actions import Action
 
 
 def shipped_checkpoint(name: str):
@@ -178,14 +179,12 @@ class LidarGuard:
 
     def blocked(self, ranges) -> bool:
         r = np.asarray(ranges, np.float64)
-        with np.errstate(invalid="ignore"):
-            hit = np.isfinite(r) & (self.cos > 0) & (np.abs(r * self.sin) < self.radius)
-            return bool((r[hit] * self.cos[hit] < self.range_m).any())
+        ahead = np.isfinite(r) & (self.cos > 0)
+        along, across = r[ahead] * self.cos[ahead], r[ahead] * self.sin[ahead]
+        return bool(((along < self.range_m) & (np.abs(across) < self.radius)).any())
 
     def filter(self, index: int, action: int, ranges, logits, mask) -> int:
         """The action to take instead of `action` (chosen by `mask` from `logits`)."""
-        from rimbench.tasks.actions import Action
-
         if not self.blocked(ranges):
             self.turn[index] = None
             return action
