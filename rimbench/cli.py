@@ -322,6 +322,27 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
 
+@demos.command("refeature")
+@click.argument("source", type=click.Path(file_okay=False))
+@click.option("--encoder", default="small-cnn", show_default=True,
+              help="frozen encoder: small-cnn, FILE.safetensors or clip-rn50:WEIGHTS")
+@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True, help="seed of the redrawn depth noise")
+@click.option("--out", type=click.Path(file_okay=False), required=True, help="new demo folder")
+@user_errors
+def demos_refeature(source, encoder, workers, seed, out):
+    """Copy demo folder SOURCE with another encoder's features (re-rendered at the recorded
+    poses; resumable)."""
+    import shlex
+    import sys
+
+    from rimbench.training.demos import demo_summary, refeature_demos
+
+    demo_set = refeature_demos(source, out, encoder=encoder, workers=workers, seed=seed,
+                               command="rimbench " + shlex.join(sys.argv[1:]))
+    click.echo(f"{out}: {demo_summary(demo_set)}")
+
+
 @main.group()
 def encoders():
     """Frozen visual encoders."""

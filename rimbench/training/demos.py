@@ -22,6 +22,10 @@ A shard (`house_<seed>.npz`) holds every step of its episodes, concatenated, wit
 and `episodes_json` the per-episode record (id, scene, goal, success, spl, geodesic, steps).
 About 1.4 kB a step with the cpu-small encoder.
 
+`refeature_demos(source, out, encoder)` copies a demo folder with the features of another
+encoder: every step is re-rendered at its recorded pose and tilt, so a new encoder needs no
+new expert runs.
+
 `DemoSet(out)` loads a demo folder for training; `training_sequences()` drops the steps in
 which the agent collided (reference card: removed from the training data), re-numbering
 the remaining steps and their previous actions as the policy sees them at inference.
@@ -253,6 +257,145 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                 for summary in pool.imap_unordered(_collect_house, jobs):
                     record(summary)
                     bar.update(summary["episodes"])
+    finally:
+        bar.close()
+    demos = DemoSet(out)
+    manifest["stats"] = demos.stats()
+    atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
+    return demos
+
+
+# ----------------------------------------------------------------------------- re-encoding
+
+@dataclass(frozen=True)
+class _RefeatureJob:
+    benchmark: str
+    encoder: str
+    seed: int
+    source: str
+    shard: str
+    rng_seed: int
+
+
+REFEATURE_CHUNK = 256   # frames rendered before one encoder call (bounds memory)
+
+
+def _refeature_house(job: _RefeatureJob) -> int:
+    """Re-render every step of one shard at its recorded pose and camera tilt, encode the
+    frames with `job.encoder` and write the shard with only `rgb` / `depth` replaced. (A worker.)"""
+    import torch
+
+    torch.set_num_threads(1)
+    import rimbench  # noqa: F401  (GL backend before mujoco)
+    from rimbench.policies.encoders import load_encoder
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.scenes.house import load_house
+    from rimbench.sim.render import Renderer
+    from rimbench.sim.world import World
+    from rimbench.tasks.benchmark import get_benchmark
+
+    bench = get_benchmark(job.benchmark)
+    spec = bench.camera()
+    encoder = load_encoder(job.encoder)
+    with np.load(job.source) as z:
+        data = {k: z[k] for k in z.files}
+    world = World(spec, embodiment=get_embodiment(bench.robot), scene=load_house(job.seed).mjcf_model())
+    renderer = Renderer(world.model, spec.width, spec.height)
+    lo, hi = world.tilt_range_deg()
+    # the depth noise is redrawn (the recorded draws are not stored); seeded per house
+    rng = np.random.default_rng([job.rng_seed, job.seed, 0xFEA7])
+    n = len(data["action"])
+    rgb_out = np.zeros((n, encoder.rgb_dim), np.float16)
+    depth_out = np.zeros((n, encoder.depth_dim), np.float16)
+    try:
+        for start in range(0, n, REFEATURE_CHUNK):
+            stop = min(n, start + REFEATURE_CHUNK)
+            rgbs, depths = [], []
+            for t in range(start, stop):
+                world.set_tilt_deg(float(np.clip(data["tilt"][t], lo, hi)))
+                x, y = data["position"][t]
+                world.set_base_pose(float(x), float(y), float(data["yaw"][t]))
+                frame = renderer.render(world.data, world.camera_id, depth_range=spec.depth_range,
+                                        noise=spec.noise_model, rng=rng)
+                rgbs.append(frame.rgb)
+                depths.append(frame.depth[..., None])
+            r, d = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
+            rgb_out[start:stop], depth_out[start:stop] = r, d
+    finally:
+        renderer.close()
+    data["rgb"], data["depth"] = rgb_out, depth_out
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **data)
+    atomic_write_bytes(job.shard, buf.getvalue())
+    return job.seed
+
+
+def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, seed: int = 0,
+                    command: str | None = None, progress: bool = True) -> "DemoSet":
+    """Copy demo folder `source` to `out` with the per-step features of another frozen encoder.
+
+    Each step is re-rendered at its recorded world pose and camera tilt (the environment's
+    own camera, robot and house), so a new encoder needs no new expert runs. Everything else
+    (actions, labels, poses, map and semantic targets, episode records) is copied unchanged.
+    Resumable per shard like `collect_demos`; `out` must not hold demos of another source or
+    encoder.
+    """
+    from tqdm import tqdm
+
+    from rimbench.policies.encoders import load_encoder
+
+    source, out = Path(source), Path(out)
+    if workers < 1:
+        raise RimbenchError(f"demos refeature: workers={workers} must be >= 1")
+    if source.resolve() == out.resolve():
+        raise RimbenchError(f"demos refeature: --out {out} is the source folder; pick a new one")
+    src = _read_manifest(source)
+    if src is None:
+        raise RimbenchError(f"{source}: no {MANIFEST} (not a demo folder)")
+    enc = load_encoder(encoder)
+    config = {**dataclasses.asdict(DemoConfig()), **src["config"],
+              "encoder": encoder, "encoder_fingerprint": enc.fingerprint}
+    origin = {"demos": str(source), "encoder": src["config"].get("encoder"),
+              "encoder_fingerprint": src["config"].get("encoder_fingerprint"),
+              "command": src.get("command", ""), "git_revision": src.get("git_revision", ""),
+              "rng_seed": int(seed)}
+    manifest = _read_manifest(out)
+    if manifest is not None and (manifest["config"] != config or manifest.get("refeatured_from") != origin):
+        raise RimbenchError(f"{out}: holds demos of another source or encoder; pick another --out")
+    done = {s["seed"] for s in (manifest or {}).get("shards", []) if (out / "shards" / s["shard"]).is_file()}
+    shards = src["shards"]
+    for s in shards:
+        if not (source / "shards" / s["shard"]).is_file():
+            raise RimbenchError(f"{source / 'shards' / s['shard']}: missing demo shard")
+    jobs = [_RefeatureJob(config["benchmark"], encoder, s["seed"], str(source / "shards" / s["shard"]),
+                          str(out / "shards" / s["shard"]), int(seed))
+            for s in shards if s["seed"] not in done]
+    (out / "shards").mkdir(parents=True, exist_ok=True)
+    manifest = {"format": FORMAT, "config": config,
+                "command": command or (manifest or {}).get("command", ""),
+                "git_revision": source_revision(), "refeatured_from": origin,
+                "shards": [s for s in shards if s["seed"] in done]}
+    by_seed = {s["seed"]: s for s in shards}
+
+    def record(seed_done: int) -> None:
+        manifest["shards"] = sorted(manifest["shards"] + [by_seed[seed_done]], key=lambda s: s["seed"])
+        atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
+
+    bar = tqdm(total=len(shards), initial=len(shards) - len(jobs), desc="refeature", unit="house",
+               disable=not progress)
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                _refeature_house(job)
+                record(job.seed)
+                bar.update(1)
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+                for seed_done in pool.imap_unordered(_refeature_house, jobs):
+                    record(seed_done)
+                    bar.update(1)
     finally:
         bar.close()
     demos = DemoSet(out)

@@ -16,7 +16,7 @@ import torch
 from rimbench.errors import RimbenchError
 from rimbench.policies.encoders import SmallCNNConfig, SmallCNNEncoder
 from rimbench.tasks.actions import Action
-from rimbench.training.demos import DemoSet, collect_demos
+from rimbench.training.demos import DemoSet, collect_demos, refeature_demos
 from rimbench.training.targets import egocentric_map, semantic_targets
 from rimbench.training.trainer import get_train_config, train
 
@@ -121,6 +121,46 @@ def test_perturbed_demos_train_on_the_expert_labels(tmp_path, encoder_file):
     with pytest.raises(RimbenchError, match="perturb=1.5"):
         collect_demos(tmp_path / "bad", benchmark=BENCH, split="val", episodes=2, expert="shortest",
                       encoder=encoder_file, perturb=1.5, progress=False)
+
+
+def test_refeature_rerenders_the_recorded_steps(demo_dir, encoder_file, tmp_path):
+    """Re-rendering at the recorded poses reproduces the recorded features; another encoder
+    changes only the features."""
+    same = refeature_demos(demo_dir, tmp_path / "same", encoder=encoder_file, progress=False)
+    other_file = tmp_path / "other.safetensors"
+    SmallCNNEncoder(SmallCNNConfig(rgb_channels=(8, 8, 16, 16, 16), depth_channels=(8, 8, 8, 16, 16),
+                                   rgb_dim=16, depth_dim=16, input_size=(30, 40)), seed=4).save(other_file)
+    other = refeature_demos(demo_dir, tmp_path / "other", encoder=str(other_file), progress=False)
+    original = DemoSet(demo_dir)
+    def relative(x, y):      # per-step mean |x - y| over the mean |x|
+        return np.abs(x - y).mean(axis=1) / np.abs(x).mean(axis=1)
+
+    for a, b, c in zip(original.episodes, same.episodes, other.episodes):
+        ra, rb = a.rgb.astype(np.float32), b.rgb.astype(np.float32)
+        # (a pixel on an edge may flip with the float32 poses: a few steps differ slightly)
+        assert np.median(relative(ra, rb)) < 1e-3 and relative(ra, rb).max() < 0.1
+        da, db = a.depth.astype(np.float32), b.depth.astype(np.float32)
+        assert np.median(relative(da, db)) < 1e-3 and relative(da, db).max() < 0.1
+        # one step off is far away: the poses, not the house alone, decide the features
+        assert relative(ra[1:], rb[:-1]).mean() > 0.1
+        assert not np.allclose(c.rgb.astype(np.float32), ra, atol=1e-4)
+        for name in ("action", "label", "gps", "compass", "collided", "map_bits", "presence_bits",
+                     "area", "position", "yaw"):
+            assert np.array_equal(getattr(a, name), getattr(c, name)), name
+        assert a.meta == c.meta
+    manifest = json.loads((tmp_path / "other" / "manifest.json").read_text())
+    assert manifest["config"]["encoder"] == str(other_file)
+    assert manifest["config"]["encoder_fingerprint"] == SmallCNNEncoder.load(other_file).fingerprint
+    assert manifest["refeatured_from"]["encoder"] == encoder_file
+    assert manifest["stats"]["steps"] == original.stats()["steps"]
+    shard = next((tmp_path / "other" / "shards").glob("*.npz"))
+    before = shard.stat().st_mtime_ns
+    refeature_demos(demo_dir, tmp_path / "other", encoder=str(other_file), progress=False)
+    assert shard.stat().st_mtime_ns == before          # resumed: nothing redone
+    with pytest.raises(RimbenchError, match="another source or encoder"):
+        refeature_demos(demo_dir, tmp_path / "other", encoder=encoder_file, progress=False)
+    with pytest.raises(RimbenchError, match="source folder"):
+        refeature_demos(demo_dir, demo_dir, encoder=encoder_file, progress=False)
 
 
 def test_demo_set_errors(tmp_path):
