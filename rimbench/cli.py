@@ -351,10 +351,11 @@ def encoders():
 @encoders.command("pretrain")
 @click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True,
               help="benchmark whose robot and camera render the frames")
-@click.option("--houses", type=int, default=20, show_default=True,
+@click.option("--houses", type=int, default=100, show_default=True,
               help="the first N houses of the train split")
-@click.option("--frames", type=int, default=8000, show_default=True, help="frames in total")
-@click.option("--epochs", type=int, default=6, show_default=True)
+@click.option("--frames", type=int, default=40000, show_default=True,
+              help="frames in total (about 4 GB in memory at 40,000)")
+@click.option("--epochs", type=int, default=12, show_default=True)
 @click.option("--batch", type=int, default=64, show_default=True)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)

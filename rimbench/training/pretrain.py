@@ -396,8 +396,8 @@ def _round(metrics: dict) -> dict:
     return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in metrics.items()}
 
 
-def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 20,
-                           frames: int = 8000, epochs: int = 6, batch: int = 64,
+def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 100,
+                           frames: int = 40000, epochs: int = 12, batch: int = 64,
                            lr: float = 1e-3, seed: int = 0, progress: bool = True,
                            provenance: dict | None = None, data: FrameSet | None = None,
                            camera=None, config=None, weight_decay: float = 1e-4,
