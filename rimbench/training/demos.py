@@ -244,21 +244,29 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     bar = tqdm(total=episodes, initial=sum(s["episodes"] for s in done.values()),
                desc=f"demos {expert} {benchmark}/{split}", unit="episode", disable=not progress)
     try:
-        if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                summary = _collect_house(job)
-                record(summary)
-                bar.update(summary["episodes"])
-        else:
-            import multiprocessing as mp
-
-            # spawn: workers start clean (no GL context or torch threads inherited)
-            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-                for summary in pool.imap_unordered(_collect_house, jobs):
-                    record(summary)
-                    bar.update(summary["episodes"])
+        for summary in _run_house_jobs(_collect_house, jobs, workers):
+            record(summary)
+            bar.update(summary["episodes"])
     finally:
         bar.close()
+    return _finish(out, manifest)
+
+
+def _run_house_jobs(worker, jobs: list, workers: int):
+    """Yield worker(job) for each job: in this process, or in a pool as they finish."""
+    if workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield worker(job)
+        return
+    import multiprocessing as mp
+
+    # spawn: workers start clean (no GL context or torch threads inherited)
+    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        yield from pool.imap_unordered(worker, jobs)
+
+
+def _finish(out: Path, manifest: dict) -> "DemoSet":
+    """Load the completed folder and write its statistics into the manifest."""
     demos = DemoSet(out)
     manifest["stats"] = demos.stats()
     atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
@@ -384,24 +392,12 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     bar = tqdm(total=len(shards), initial=len(shards) - len(jobs), desc="refeature", unit="house",
                disable=not progress)
     try:
-        if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                _refeature_house(job)
-                record(job.seed)
-                bar.update(1)
-        else:
-            import multiprocessing as mp
-
-            with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-                for seed_done in pool.imap_unordered(_refeature_house, jobs):
-                    record(seed_done)
-                    bar.update(1)
+        for seed_done in _run_house_jobs(_refeature_house, jobs, workers):
+            record(seed_done)
+            bar.update(1)
     finally:
         bar.close()
-    demos = DemoSet(out)
-    manifest["stats"] = demos.stats()
-    atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
-    return demos
+    return _finish(out, manifest)
 
 
 # ----------------------------------------------------------------------------- loading
