@@ -232,9 +232,13 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
         done.pop(house_seed, None)
         jobs.append(_HouseJob(config, house_seed, count, str(out / "shards" / f"house_{house_seed}.npz")))
     (out / "shards").mkdir(parents=True, exist_ok=True)
+    previous = manifest or {}
     manifest = {"format": FORMAT, "config": dataclasses.asdict(config),
-                "command": command or (manifest or {}).get("command", ""),
+                "command": command or previous.get("command", ""),
                 "git_revision": source_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
+    if "refeatured_from" in previous:
+        # a refeatured folder grown by a collection: its first shards still came from there
+        manifest["refeatured_from"] = previous["refeatured_from"]
 
     def record(summary: dict) -> None:
         manifest["shards"] = sorted([s for s in manifest["shards"] if s["seed"] != summary["seed"]]

@@ -161,6 +161,12 @@ def test_refeature_rerenders_the_recorded_steps(demo_dir, encoder_file, tmp_path
         refeature_demos(demo_dir, tmp_path / "other", encoder=encoder_file, progress=False)
     with pytest.raises(RimbenchError, match="source folder"):
         refeature_demos(demo_dir, demo_dir, encoder=encoder_file, progress=False)
+    # a refeatured folder can grow by collection; it keeps saying where its first shards came from
+    grown = collect_demos(tmp_path / "same", benchmark=BENCH, split="val", episodes=4, per_house=3,
+                          expert="shortest", encoder=encoder_file, progress=False)
+    assert len(grown) == 4 and len({e.meta["scene_id"] for e in grown.episodes}) == 2
+    manifest = json.loads((tmp_path / "same" / "manifest.json").read_text())
+    assert manifest["refeatured_from"]["demos"] == str(demo_dir)
 
 
 def test_demo_set_errors(tmp_path):
