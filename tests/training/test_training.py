@@ -263,6 +263,53 @@ def test_learned_policy_runs_an_episode(kind, checkpoints):
     env.close()
 
 
+@pytest.mark.parametrize("kind", ["rim", "episodic"])
+def test_policy_at_inference_sees_what_it_was_trained_on(kind, demo_dir, checkpoints):
+    """Replaying a demo through the env and the LearnedPolicy gives the logits the trainer
+    computes on that demo's stored features: same features, pose, goal, previous action and
+    step counter, and the same memory carried from step to step."""
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+    from rimbench.policies.models import detach_state
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.env import ObjectNavEnv
+    from rimbench.tasks.episodes import generate_episode_set
+    from rimbench.training.trainer import make_batch, training_sequences, windows
+
+    demos = DemoSet(demo_dir)
+    shard = demos.manifest["shards"][0]
+    index = next(i for i, e in enumerate(demos.episodes) if not e.collided.any())
+    ep = demos.episodes[index]
+    episodes = generate_episode_set(get_benchmark(BENCH), "val", seeds=[shard["seed"]], per_house=shard["requested"],
+                                    progress=False)
+    env = ObjectNavEnv(BENCH, split="val", episodes=episodes)
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    policy = make_policy(kind, context, checkpoint=str(checkpoints[kind]))
+    obs, _ = env.reset(options={"episode_index": index})
+    policy.reset(0, int(obs["objectgoal"][0]))
+    live = []
+    for t in range(len(ep)):
+        policy.act({k: v[None] for k, v in obs.items()})
+        live.append(policy.last_logits[0].numpy().copy())
+        policy.prev_action[0] = ep.action[t]          # what the demo executed, as in training
+        obs, *_ = env.step(int(ep.action[t]))
+    env.close()
+
+    seq = training_sequences(demos, demos.inflection_coefficient(), 6, with_map=False)[index]
+    model, state, trained = policy.model, None, []
+    with torch.no_grad():
+        for start in windows([seq], 16):
+            batch = make_batch([seq], start, 16)
+            out = model.forward_window(batch, state, aux=False)
+            state = detach_state(out["state"])
+            trained.append(out["logits"][0][batch["mask"][0]].numpy())
+    trained, live = np.concatenate(trained), np.stack(live)
+    assert len(trained) == len(live) > 16                       # more than one TBPTT window
+    # the replay renders the same frames (measured: 2e-7 of the logit scale apart)
+    assert np.abs(trained - live).max() < 1e-3 * np.abs(trained).max()
+    assert (trained.argmax(1) == live.argmax(1)).all()
+
+
 def test_collision_rule_takes_the_next_best_from_the_same_logits(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
