@@ -177,11 +177,13 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
               clip: float = 5.0, generator: torch.Generator | None = None) -> dict[str, float]:
     """One batch of episodes through all its TBPTT windows; optimises when given an optimizer.
 
-    Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"}.
+    Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"} and the
+    counts behind the stop statistics of `_means`: "episodes", "stop_label" (steps labelled
+    stop), "stop_hit" (of those, predicted stop) and "stop_false" (stop predicted elsewhere).
     """
-    from rimbench.policies.models import detach_state
+    from rimbench.policies.models import STOP, detach_state
 
-    sums: dict[str, float] = {}
+    sums: dict[str, float] = {"episodes": float(len(group))}
     state = None
     for start in windows(group, window):
         batch = make_batch(group, start, window)
@@ -199,15 +201,29 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
         sums["n"] = sums.get("n", 0) + n
         for k, v in losses.items():
             sums[k] = sums.get(k, 0.0) + float(v.detach()) * n
-        ok = (out["logits"].argmax(-1) == batch["action"]) & batch["mask"]
-        sums["correct"] = sums.get("correct", 0.0) + float(ok.sum())
+        pred, label, mask = out["logits"].argmax(-1), batch["action"], batch["mask"]
+        counts = {"correct": (pred == label) & mask,
+                  "stop_label": (label == STOP) & mask,
+                  "stop_hit": (pred == STOP) & (label == STOP) & mask,
+                  "stop_false": (pred == STOP) & (label != STOP) & mask}
+        for k, v in counts.items():
+            sums[k] = sums.get(k, 0.0) + float(v.sum())
     return sums
 
 
+COUNTS = ("n", "correct", "episodes", "stop_label", "stop_hit", "stop_false")
+
+
 def _means(sums: dict[str, float]) -> dict[str, float]:
+    """Step-weighted loss means, action accuracy, and the stop statistics: `stop_recall` (the
+    demonstrations' stop steps the argmax gets right) and `false_stops` (argmax stops at other
+    steps, per episode). With teacher forcing every false stop would end a real episode
+    early, so these say more about the learned stop than the accuracy does."""
     n = max(1, sums.get("n", 0))
-    out = {k: v / n for k, v in sums.items() if k not in ("n", "correct")}
+    out = {k: v / n for k, v in sums.items() if k not in COUNTS}
     out["accuracy"] = sums.get("correct", 0.0) / n
+    out["stop_recall"] = sums.get("stop_hit", 0.0) / max(1.0, sums.get("stop_label", 0.0))
+    out["false_stops"] = sums.get("stop_false", 0.0) / max(1.0, sums.get("episodes", 0.0))
     return out
 
 
@@ -275,12 +291,16 @@ def _load_trainer_state(path: Path, optimizer, scheduler) -> dict:
 class _Logs:
     """CSV + TensorBoard scalars (TensorBoard only when the package imports)."""
 
-    FIELDS = ("epoch", "opt_step", "split", "total", "action", "visual", "map", "semantic", "accuracy",
-              "lr", "seconds")
+    VALUES = ("total", "action", "visual", "map", "semantic", "accuracy", "stop_recall", "false_stops")
+    FIELDS = ("epoch", "opt_step", "split", *VALUES, "lr", "seconds")
 
     def __init__(self, out: Path):
         self.csv_path = out / "log.csv"
         self.new = not self.csv_path.exists()
+        self.fields = self.FIELDS
+        if not self.new:   # resuming a run logged by an older version: keep its columns
+            with open(self.csv_path, newline="") as f:
+                self.fields = tuple(next(csv.reader(f), None) or self.FIELDS)
         try:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(out / "tb"))
@@ -290,16 +310,15 @@ class _Logs:
     def write(self, epoch: int, opt_step: int, split: str, values: dict, lr: float, seconds: float) -> None:
         row = {"epoch": epoch, "opt_step": opt_step, "split": split, "lr": f"{lr:.6g}",
                "seconds": f"{seconds:.1f}"}
-        row.update({k: f"{values.get(k, 0.0):.5f}" for k in ("total", "action", "visual", "map",
-                                                             "semantic", "accuracy")})
+        row.update({k: f"{values.get(k, 0.0):.5f}" for k in self.VALUES})
         with open(self.csv_path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=self.FIELDS)
+            w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
             if self.new:
                 w.writeheader()
                 self.new = False
             w.writerow(row)
         if self.tb is not None:
-            for k in ("total", "action", "visual", "map", "semantic", "accuracy"):
+            for k in self.VALUES:
                 self.tb.add_scalar(f"{split}/{k}", values.get(k, 0.0), opt_step)
             self.tb.add_scalar("lr", lr, opt_step)
             self.tb.flush()
@@ -432,7 +451,9 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
             save_checkpoint(out / "last.safetensors", model, mcfg, ep_extra)
             _save_trainer_state(out / "trainer.safetensors", optimizer, scheduler, epoch, best, {})
             tqdm.write(f"epoch {epoch}: train loss {train_means['total']:.4f} acc {train_means['accuracy']:.3f}"
-                       + (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}" if val_means else ""))
+                       + (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}"
+                          f" stop recall {val_means['stop_recall']:.2f}"
+                          f" false stops/episode {val_means['false_stops']:.2f}" if val_means else ""))
     finally:
         bar.close()
         logs.close()

@@ -225,6 +225,48 @@ def test_resume_refuses_another_architecture(demo_dir, tmp_path):
               model_overrides={"map_h": 1, "map_w": 1})
 
 
+class _FixedActionModel(torch.nn.Module):
+    """Predicts one action at every step (with a zero loss): a hand-countable stop record."""
+    kind = "gru"
+
+    def __init__(self, action: int):
+        super().__init__()
+        self.action = action
+
+    def forward_window(self, batch, state, aux=True):
+        logits = torch.zeros(*batch["action"].shape, 6)
+        logits[..., self.action] = 1.0
+        return {"logits": logits, "state": torch.zeros(1)}
+
+    def loss(self, batch, out):
+        return {"total": torch.zeros(())}
+
+
+def test_stop_statistics_count_the_argmax_stops(demo_dir, tmp_path):
+    from rimbench.training.trainer import _Logs, _means, run_batch, training_sequences
+
+    demos = DemoSet(demo_dir)
+    seqs = training_sequences(demos, demos.inflection_coefficient(), 6, with_map=False)
+    steps = sum(len(s.action) for s in seqs)
+    stops = sum(int((s.action == Action.STOP).sum()) for s in seqs)
+    assert stops == len(seqs) == 3                 # every successful demo ends with one stop
+    always_stop = _means(run_batch(_FixedActionModel(Action.STOP), seqs, window=4))
+    assert always_stop["stop_recall"] == 1.0
+    assert always_stop["false_stops"] == pytest.approx((steps - stops) / len(seqs))
+    assert always_stop["accuracy"] == pytest.approx(stops / steps)
+    never = _means(run_batch(_FixedActionModel(Action.MOVE_FORWARD), seqs, window=4))
+    assert never["stop_recall"] == 0.0 and never["false_stops"] == 0.0
+
+    # a log.csv begun by a version without these columns keeps its own header on resume
+    old = "epoch,opt_step,split,total,action,visual,map,semantic,accuracy,lr,seconds\n"
+    (tmp_path / "log.csv").write_text(old)
+    logs = _Logs(tmp_path)
+    logs.write(0, 1, "val", always_stop, 1e-4, 2.0)
+    logs.close()
+    rows = (tmp_path / "log.csv").read_text().splitlines()
+    assert rows[0] + "\n" == old and len(rows[1].split(",")) == 11
+
+
 def test_train_configs():
     paper = get_train_config("paper")
     assert (paper.lr, paper.betas, paper.weight_decay, paper.warmup, paper.clip, paper.batch,
