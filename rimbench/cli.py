@@ -248,9 +248,12 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
 @click.option("--lidar-guard", type=float, default=None,
               help="rim/gru/episodic on a robot with a lidar: no move_forward while it sees an "
                    "obstacle in the path closer than this (m; default 0.5, 0 = off)")
+@click.option("--oracle-stop", is_flag=True,
+              help="diagnostic: withhold the policy's own stop and stop for it the first step "
+                   "within the success region (rim, gru, episodic, random)")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, lidar_guard, **camera):
+        video, checkpoint, lidar_guard, oracle_stop, **camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -265,7 +268,7 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                        benchmark.path.parent.name == "tasks" else str(benchmark.path),
                        split=split, episodes=episode_count, workers=workers,
                        camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
-                       plots=plots, video=video,
+                       plots=plots, video=video, oracle_stop=oracle_stop,
                        policy_kwargs={k: v for k, v in (("checkpoint", checkpoint),
                                                         ("lidar_guard", lidar_guard)) if v is not None} or None)
     overall = summary["overall"]

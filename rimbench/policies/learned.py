@@ -18,6 +18,10 @@ lidar sees something in the robot's path closer than `lidar_guard` m (0.5); the 
 action is taken instead. The head camera, 1.2 m up and tilted 20 deg down, does not see the
 floor within about 1.4 m, so low furniture right in front is invisible to the policy.
 `lidar_guard=0` turns the rule off.
+
+`own_stop=False` withholds the model's `stop` (the next best action is taken instead); the
+evaluation's oracle stop (rimbench.tasks.evaluation) uses it to ask how far the navigation
+alone gets.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ class LearnedPolicy(Policy):
     default_checkpoint: ClassVar[str] = ""
 
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
-                 threads: int | None = None, lidar_guard: float = 0.5):
+                 threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True):
         import torch
 
         from rimbench.policies.encoders import load_encoder
@@ -80,6 +84,7 @@ class LearnedPolicy(Policy):
         self.prev_action = np.full(self.num_envs, cfg.num_actions, np.int64)   # "none"
         self.last_pose: list[np.ndarray | None] = [None] * self.num_envs
         self.last_logits = [None] * self.num_envs
+        self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})
         if lidar_guard < 0:
             raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
         self.guard = None
@@ -132,7 +137,7 @@ class LearnedPolicy(Policy):
             if self.last_pose[i] is not None and self.last_logits[i] is not None:
                 moved = CollisionMask.pose_changed(self.last_pose[i], pose)
                 if self.mask.record(i, moved):     # collision: next best from the same logits
-                    actions[i] = self.mask.choose(i, self.last_logits[i])
+                    actions[i] = self.mask.choose(i, self.last_logits[i], self.withheld)
                     continue
             self.last_pose[i] = pose
             run.append(i)
@@ -152,10 +157,10 @@ class LearnedPolicy(Policy):
             self.state = _assign_state(self.state, idx, new, dim)
             for k, i in enumerate(run):
                 self.last_logits[i] = logits[k].clone()
-                actions[i] = self.mask.choose(i, logits[k])
+                actions[i] = self.mask.choose(i, logits[k], self.withheld)
                 if self.guard is not None:
                     actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
-                                                   logits[k], self.mask)
+                                                   logits[k], self.mask, self.withheld)
                 self.prev_action[i] = actions[i]
                 self.step_index[i] += 1
         return actions
@@ -183,8 +188,10 @@ class LidarGuard:
         along, across = r[ahead] * self.cos[ahead], r[ahead] * self.sin[ahead]
         return bool(((along < self.range_m) & (np.abs(across) < self.radius)).any())
 
-    def filter(self, index: int, action: int, ranges, logits, mask) -> int:
-        """The action to take instead of `action` (chosen by `mask` from `logits`)."""
+    def filter(self, index: int, action: int, ranges, logits, mask,
+               withheld: frozenset[int] = frozenset()) -> int:
+        """The action to take instead of `action` (chosen by `mask` from `logits`, never one
+        of `withheld`)."""
         if not self.blocked(ranges):
             self.turn[index] = None
             return action
@@ -194,7 +201,7 @@ class LidarGuard:
         if keep is not None and keep not in mask.blocked[index]:
             mask.last_action[index] = keep
             return keep
-        action = mask.choose(index, logits, also=frozenset({int(Action.MOVE_FORWARD)}))
+        action = mask.choose(index, logits, also=withheld | {int(Action.MOVE_FORWARD)})
         self.turn[index] = action if action in (Action.TURN_LEFT, Action.TURN_RIGHT) else None
         return action
 

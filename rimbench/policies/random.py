@@ -2,7 +2,8 @@
 
 Each step: `stop` with probability stop_prob (Habitat's random agent stops about once in 50
 steps), look_up / look_down each with look_prob, otherwise move_forward / turn_left /
-turn_right uniformly. Every batch slot draws from its own numpy Generator seeded with
+turn_right uniformly (`own_stop=False`, for the evaluation's oracle stop: never `stop`, its
+share spread over the three moves). Every batch slot draws from its own numpy Generator seeded with
 (context.seed, slot), so a run is deterministic per seed whatever the batch size.
 
 The module is called `random` (rimbench.policies.random); it does not shadow the standard
@@ -23,11 +24,13 @@ class RandomPolicy(Policy):
     name = "random"
     needs = frozenset()
 
-    def __init__(self, context: PolicyContext, stop_prob: float = 0.02, look_prob: float = 0.02):
+    def __init__(self, context: PolicyContext, stop_prob: float = 0.02, look_prob: float = 0.02,
+                 own_stop: bool = True):
         self.context = context
         if not (0.0 <= stop_prob <= 1.0 and 0.0 <= look_prob and stop_prob + 2 * look_prob <= 1.0):
             raise RimbenchError(f"random policy: stop_prob={stop_prob} and look_prob={look_prob} "
                                 f"must be probabilities with stop_prob + 2*look_prob <= 1")
+        stop_prob = stop_prob if own_stop else 0.0
         move = (1.0 - stop_prob - 2 * look_prob) / 3
         self.actions = np.array([Action.STOP, Action.MOVE_FORWARD, Action.TURN_LEFT,
                                  Action.TURN_RIGHT, Action.LOOK_UP, Action.LOOK_DOWN], np.int64)

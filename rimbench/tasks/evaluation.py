@@ -25,6 +25,13 @@ built with context.seed = seed; episodes never share state through the env, so p
 results do not depend on `workers`, on the order episodes run in, or on resuming (as long as
 the policy's behaviour in an episode depends only on that episode's observations).
 
+Oracle stop (oracle_stop=True, `rimbench run --oracle-stop`): a diagnostic, not a policy
+result. The policy's own `stop` is withheld (it is built with own_stop=False, so it must take
+that option: the learned policies and random do) and the runner sends `stop` for it the first
+step it stands within the success region (where oracle_success turns 1). SR and SPL then say
+how well the navigation alone does, i.e. what a perfect stop decision would give; the run
+is marked (run.json, the summary, leaderboard labels).
+
 Workers: workers=1 runs one ObjectNavEnv in this process. workers>1 runs a
 gymnasium AsyncVectorEnv of ObjectNavEnvs (spawned processes, autoreset disabled): the
 pending episodes are cut into `workers` contiguous, disjoint shares (contiguous keeps each
@@ -39,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -62,7 +70,7 @@ SUMMARY_JSON, SUMMARY_MD = "summary.json", "summary.md"
 METRIC_KEYS = DEFAULT_KEYS
 # run.json fields that must match for a directory to be resumed (in the order checked)
 IDENTITY_FIELDS = ("benchmark", "split", "episode_set_version", "episode_set_hash", "task",
-                   "policy_spec", "policy_kwargs", "camera", "seed")
+                   "policy_spec", "oracle_stop", "policy_kwargs", "camera", "seed")
 METRIC_LABELS = {"success": "SR", "spl": "SPL", "soft_spl": "SoftSPL",
                  "distance_to_goal": "DTG (m)", "oracle_success": "Oracle SR",
                  "path_length": "Path length (m)", "steps": "Steps", "collisions": "Collisions"}
@@ -224,7 +232,10 @@ def summary_markdown(summary: dict) -> str:
              f"- camera: {camera.get('name')} {camera.get('width')}x{camera.get('height')}, "
              f"hfov {camera.get('hfov_deg')} deg, tilt {camera.get('tilt_deg')} deg",
              f"- seed: {summary.get('seed')}, rimbench {summary.get('rimbench_version')}, "
-             f"started {summary.get('started_at')}", "",
+             f"started {summary.get('started_at')}",
+             *(["- oracle stop: the policy's own stop withheld, `stop` sent the first step "
+                "within the success region (a diagnostic of the navigation alone)"]
+               if summary.get("oracle_stop") else []), "",
              "| Metric | Mean | 95% CI |", "|---|---:|---:|"]
     for key in METRIC_KEYS:
         s = summary["overall"][key]
@@ -525,6 +536,9 @@ def _identity_error(out: Path, field: str, old: Any, new: Any) -> RimbenchError:
                          for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k))
         return RimbenchError(f"{out} holds results with other {field.replace('_', ' ')} "
                              f"({diff}); use another --out")
+    if field == "oracle_stop":
+        return RimbenchError(f"{out} holds results {'with' if old else 'without'} the oracle stop; "
+                             f"use another --out")
     label = {"episode_set_version": "episode-set version", "episode_set_hash": "episode set",
              "policy_spec": "policy", "policy": "policy"}.get(field, field)
     if field == "episode_set_hash":
@@ -561,7 +575,8 @@ def evaluate(policy: str, benchmark: str = "objectnav-tiago", split: str = "val"
              episodes: int | None = None, workers: int = 1, camera: dict | None = None,
              seed: int = 0, out: str | Path | None = None,
              episode_file: str | Path | None = None, plots: int = 4, video: bool = False,
-             progress: bool = True, policy_kwargs: dict | None = None) -> dict:
+             progress: bool = True, policy_kwargs: dict | None = None,
+             oracle_stop: bool = False) -> dict:
     """Run `policy` on the first `episodes` episodes of the split (all if None); returns the
     summary. out defaults to results/BENCHMARK-SPLIT-POLICY-sSEED. See the module docstring."""
     from rimbench.tasks.env import load_episode_set
@@ -589,6 +604,14 @@ def evaluate(policy: str, benchmark: str = "objectnav-tiago", split: str = "val"
     if not selected:
         raise RimbenchError(f"{episode_path} holds no episodes")
     policy_kwargs = dict(policy_kwargs or {})
+    if oracle_stop:
+        from rimbench.policies.base import policy_class
+
+        cls = policy_class(str(policy))
+        if "own_stop" not in inspect.signature(cls).parameters:
+            raise RimbenchError(f"oracle stop: policy '{policy}' cannot withhold its own stop "
+                                f"(it takes no own_stop option)")
+        policy_kwargs["own_stop"] = False
     out = Path(out) if out is not None else Path(
         "results", f"{bench.name}-{split}-{_slug(str(policy))}-s{seed}")
 
@@ -603,6 +626,8 @@ def evaluate(policy: str, benchmark: str = "objectnav-tiago", split: str = "val"
                 "policy_spec": str(policy), "policy_kwargs": _jsonable(policy_kwargs),
                 "camera": _jsonable(dataclasses.asdict(camera_spec)), "seed": int(seed),
                 "rimbench_version": _rimbench_version(), "started_at": _now()}
+    if oracle_stop:   # only when on: run.json files from before the option stay resumable
+        run_info["oracle_stop"] = True
     _check_out(out, run_info)   # before creating anything: a foreign directory stays as it is
     out.mkdir(parents=True, exist_ok=True)
     with _DirectoryLock(out):
@@ -675,7 +700,7 @@ def _evaluate_locked(policy, bench, split, camera_spec, episode_set, episode_pat
         _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, pending,
                       finished, selected, n_envs, int(seed), out, results_path, scenes,
                       video_ids={e.episode_id for e in selected[:plots]} if video else set(),
-                      progress=progress)
+                      progress=progress, oracle_stop=bool(run_info.get("oracle_stop")))
     else:
         run_info = {**old_info} if old_info is not None else run_info
 
@@ -688,7 +713,8 @@ def _evaluate_locked(policy, bench, split, camera_spec, episode_set, episode_pat
 
 
 def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, pending, finished,
-                  selected, n_envs, seed, out, results_path, scenes, video_ids, progress) -> None:
+                  selected, n_envs, seed, out, results_path, scenes, video_ids, progress,
+                  oracle_stop: bool = False) -> None:
     from tqdm import tqdm
 
     needs = frozenset(getattr(agent, "needs", frozenset()))
@@ -720,6 +746,7 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
                                     for _ in range(n_envs)])
         queues = [deque(share) for share in _share(pending, n_envs)]
         current: list[dict | None] = [None] * n_envs
+        in_reach = [False] * n_envs   # within the success region now (oracle stop)
 
         def start(slot: int) -> None:
             slots[slot] = None
@@ -737,6 +764,7 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
                                                     info["position"]))
             slots[slot] = _Episode(index, episode, s, info, recorder)
             current[slot] = obs
+            in_reach[slot] = bool(info.get("oracle_success", 0.0))
             video_frame(slots[slot], obs, info, finished_=False)
 
         def video_frame(state: _Episode, obs, info, finished_: bool) -> None:
@@ -772,13 +800,14 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
                 if not 0 <= a < NUM_ACTIONS:
                     raise RimbenchError(f"policy {getattr(agent, 'name', agent)} returned action "
                                         f"{a}; expected 0..{NUM_ACTIONS - 1}")
-                send.append(a)
+                send.append(int(Action.STOP) if oracle_stop and in_reach[i] else a)
             for i, (obs, ended, info) in enumerate(runner.step(send)):
                 state = slots[i]
                 if state is None:
                     continue
                 state.step(send[i], info)
                 current[i] = obs
+                in_reach[i] = bool(info.get("oracle_success", 0.0))
                 video_frame(state, obs, info, finished_=ended)
                 if ended:
                     record = state.record(info)

@@ -120,7 +120,8 @@ def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None,
     categories = sorted({c for _, s in entries for c in (s.get("per_category") or {})})
     rows = []
     for rank, (directory, s) in enumerate(entries, start=1):
-        rows.append({"rank": rank, "policy": str(s.get("policy") or s.get("policy_spec") or "?"),
+        name = str(s.get("policy") or s.get("policy_spec") or "?")
+        rows.append({"rank": rank, "policy": name + (" + oracle stop" if s.get("oracle_stop") else ""),
                      "run": directory.name or str(directory), "path": str(directory),
                      "camera": _camera(s), "seed": s.get("seed"), "episodes": s["episodes"],
                      "summary": s})

@@ -106,6 +106,14 @@ def test_random_is_deterministic_and_valid():
     assert all(counts[x] > 0.25 for x in (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT))
 
 
+def test_random_without_its_own_stop_never_stops():
+    policy = make_policy("random", context(seed=3, num_envs=2), own_stop=False)
+    actions = np.stack([policy.act(obs_batch(2)) for _ in range(500)])
+    assert not (actions == Action.STOP).any()
+    assert all((actions == a).mean() > 0.28 for a in (Action.MOVE_FORWARD, Action.TURN_LEFT,
+                                                       Action.TURN_RIGHT))
+
+
 def test_oracle_passes_expert_action_through():
     policy = make_policy("oracle", context(num_envs=3))
     obs = obs_batch(3)

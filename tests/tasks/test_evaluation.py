@@ -235,3 +235,40 @@ def test_foreign_out_dir_is_refused(setup, full_run):
     with pytest.raises(RimbenchError, match="unknown policy|cannot import|no 'Nope'"):
         evaluate(f"{HERE}:Nope", benchmark=setup["benchmark"], split="val",
                  episode_file=setup["episode_file"], out=setup["root"] / "nope", progress=False)
+
+
+class WanderingOracle(OraclePolicy):
+    """The expert's path without its stop (a turn instead): never succeeds on its own."""
+
+    name = "test-wandering-oracle"
+
+    def __init__(self, context, own_stop=True):
+        super().__init__(context)
+        self.own_stop = own_stop
+
+    def act(self, observations):
+        a = super().act(observations)
+        return np.where(a == int(Action.STOP), int(Action.TURN_LEFT), a)
+
+
+def test_oracle_stop_ends_the_episode_in_the_success_region(setup, full_run):
+    full_out, _ = full_run
+    own = setup["root"] / "wander-own"
+    assert run(setup, own, policy="WanderingOracle")["overall"]["success"]["mean"] == 0.0
+    assert "oracle_stop" not in json.loads((own / "run.json").read_text())
+    out = setup["root"] / "wander"
+    summary = run(setup, out, policy="WanderingOracle", oracle_stop=True)
+    assert summary["oracle_stop"] is True and summary["overall"]["success"]["mean"] == 1.0
+    assert summary["policy_kwargs"] == {"own_stop": False}
+    assert "oracle stop" in (out / "summary.md").read_text()
+    expert = per_episode(full_out)
+    for eid, r in per_episode(out).items():
+        # the expert stops on its first step in the region, so the oracle stop does the same
+        assert r["actions"][-1] == int(Action.STOP) and r["success"] == 1.0
+        assert r["actions"] == expert[eid]["actions"] and r["spl"] == expert[eid]["spl"]
+    with pytest.raises(RimbenchError, match="with the oracle stop; use another --out"):
+        run(setup, out, policy="WanderingOracle")
+    with pytest.raises(RimbenchError, match="without the oracle stop; use another --out"):
+        run(setup, own, oracle_stop=True, policy="WanderingOracle")
+    with pytest.raises(RimbenchError, match="cannot withhold its own stop"):
+        run(setup, setup["root"] / "oracle-own", oracle_stop=True)

@@ -387,6 +387,30 @@ def test_collision_rule_takes_the_next_best_from_the_same_logits(checkpoints):
     assert policy.step_index[0] == 2 and policy.prev_action[0] == Action.MOVE_FORWARD
 
 
+def test_withheld_stop_takes_the_next_best_action(checkpoints):
+    """own_stop=False (the evaluation's oracle stop): `stop` is never chosen, also not as the
+    next best after a collision; by default the same logits give `stop`."""
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    rng = np.random.default_rng(1)
+    obs = {"rgb": rng.integers(0, 255, (1, 48, 64, 3), dtype=np.uint8),
+           "depth": rng.uniform(0.5, 5, (1, 48, 64, 1)).astype(np.float32),
+           "gps": np.zeros((1, 2), np.float32), "compass": np.zeros((1, 1), np.float32),
+           "objectgoal": np.array([[3]])}
+    chosen = {}
+    for own_stop in (True, False):
+        policy = make_policy("gru", context, checkpoint=str(checkpoints["gru"]), own_stop=own_stop)
+        policy.reset(0, 3)
+        real_step = policy.model.step
+        policy.model.step = lambda obs_t, state, real=real_step: (
+            torch.tensor([[5.0, 4.0, 1.0, 3.0, 2.0, 0.0]]), real(obs_t, state)[1])
+        chosen[own_stop] = [int(policy.act(obs)[0]) for _ in range(3)]   # pose never changes
+    assert chosen[True][0] == Action.STOP
+    assert chosen[False] == [Action.MOVE_FORWARD, Action.TURN_RIGHT, Action.LOOK_UP]
+
+
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
