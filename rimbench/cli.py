@@ -308,10 +308,13 @@ def demos():
 @click.option("--perturb", type=float, default=0.0, show_default=True,
               help="DART noise: probability that a step runs another move/turn than the expert's "
                    "(labels stay the expert's)")
+@click.option("--face-goal/--no-face-goal", default=True, show_default=True,
+              help="the expert turns to the goal before its stop, so the stop is seen")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @user_errors
-def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb, out):
+def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb,
+                  face_goal, out):
     """Collect expert demonstrations (resumable: re-run the same command to continue)."""
     import shlex
     import sys
@@ -321,7 +324,8 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     out = out or f"demos/{benchmark_name}-{split}-{expert}"
     demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
                              expert=expert, workers=workers, per_house=per_house, encoder=encoder,
-                             seed=seed, perturb=perturb, command="rimbench " + shlex.join(sys.argv[1:]))
+                             seed=seed, perturb=perturb, face_goal=face_goal,
+                             command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
 

@@ -71,6 +71,7 @@ from rimbench.policies.fbe import FBEPolicy, SlotMap
 from rimbench.tasks.actions import Action
 
 MAX_ROOM_WEIGHT = 2            # rimbench.scenes.priors weights: 0 never, 1 sometimes, 2 typical
+MAX_FACE_TURNS = 6             # half a revolution of 30 deg turns: any heading error is covered
 
 
 # -- the interface --------------------------------------------------------------------------------
@@ -79,9 +80,11 @@ class Expert(abc.ABC):
 
     name: ClassVar[str] = "expert"
 
-    def __init__(self, seed: int = 0):
+    def __init__(self, seed: int = 0, face_goal: bool = False):
         self.seed = int(seed)
+        self.face_goal = bool(face_goal)
         self.mode = "idle"        # what the last act() did (recorded per step by run_expert_episode)
+        self.face_turns = 0
 
     @abc.abstractmethod
     def reset(self, env, obs: dict) -> None:
@@ -93,6 +96,30 @@ class Expert(abc.ABC):
 
     def executed(self, action: int) -> None:
         """The env ran `action` instead of the one act() returned (a demo perturbation)."""
+
+    def face_or_stop(self, env, obs: dict) -> int:
+        """The follower says `stop` (a view point reached). With `face_goal`, first turn to the
+        nearest goal object, as a person looks at what they found, until it is in view
+        (`goal_in_view`) or the heading is within half a turn of its centre: the view points
+        are positions, so without this 37% of the explore demos stopped with the goal out of
+        the camera's view, a stop no policy could learn to see. Turning keeps the position,
+        so the stop still succeeds."""
+        if not self.face_goal:
+            return int(Action.STOP)
+        half_turn = math.radians(env.benchmark.turn_angle_deg) / 2
+        x, y, yaw = env.pose
+        if self.face_turns == 0:   # the nearest goal object, chosen once per stop
+            centres = np.array([g.position[:2] for g in env.episode_set.goals(env.episode)])
+            self.face_target = centres[np.argmin(np.hypot(*(centres - (x, y)).T))]
+        tx, ty = self.face_target
+        error = math.remainder(math.atan2(ty - y, tx - x) - yaw, math.tau)
+        seen = "semantic" in obs and goal_in_view(obs)
+        if seen or abs(error) <= half_turn + 1e-6 or self.face_turns >= MAX_FACE_TURNS:
+            self.face_turns = 0
+            return int(Action.STOP)
+        self.face_turns += 1
+        self.mode = "face"
+        return int(Action.TURN_LEFT if error > 0 else Action.TURN_RIGHT)
 
 
 def follower_action(env, obs: dict) -> int:
@@ -113,10 +140,12 @@ class ShortestExpert(Expert):
     name = "shortest"
 
     def reset(self, env, obs: dict) -> None:
-        self.mode = "follow"
+        self.mode, self.face_turns = "follow", 0
 
     def act(self, env, obs: dict) -> int:
-        return follower_action(env, obs)
+        self.mode = "follow"
+        action = follower_action(env, obs)
+        return self.face_or_stop(env, obs) if action == Action.STOP else action
 
 
 def goal_in_view(obs: dict, goal: int | None = None, fraction: float = 0.005,
@@ -247,8 +276,9 @@ class ExploreExpert(Expert):
                  visited_discount: float = 1.0, room_margin: float = 0.5,
                  room_reach: float = 0.5, unknown_weight: float = 1.0,
                  recognise_area: float = 1.0, transit_rooms: tuple[str, ...] = ("corridor",),
-                 no_look_rooms: tuple[str, ...] = ("corridor",), **fbe_options):
-        super().__init__(seed)
+                 no_look_rooms: tuple[str, ...] = ("corridor",), face_goal: bool = False,
+                 **fbe_options):
+        super().__init__(seed, face_goal)
         if not 0.0 < goal_fraction <= 1.0:
             raise RimbenchError(f"explore expert: goal_fraction={goal_fraction} must be in (0, 1]")
         if not 0.0 <= budget_fraction <= 1.0:
@@ -301,7 +331,7 @@ class ExploreExpert(Expert):
         self.visited: set[int] = set()
         self.looked: set[int] = set()
         self.recognised: set[int] = set()
-        self.steps = 0
+        self.steps = self.face_turns = 0
         self.switch_reason = self.switch_step = None
         start_room = self.room_at(env.pose[0], env.pose[1])
         self._looking = None
@@ -373,9 +403,11 @@ class ExploreExpert(Expert):
         return None
 
     def _follow(self, env, obs: dict, reason: str | None = None) -> int:
-        if self.mode != "follow":
-            self.mode, self.switch_reason, self.switch_step = "follow", reason, self.steps
-        return follower_action(env, obs)
+        if self.switch_reason is None and self.mode not in ("follow", "face"):
+            self.switch_reason, self.switch_step = reason, self.steps
+        self.mode = "follow"
+        action = follower_action(env, obs)
+        return self.face_or_stop(env, obs) if action == Action.STOP else action
 
     def _forward_ok(self, env) -> bool:
         from rimbench.scenes.navigability import segment_is_navigable
@@ -414,7 +446,7 @@ class ExploreExpert(Expert):
 
     def act(self, env, obs: dict) -> int:
         try:
-            if self.mode == "follow":
+            if self.mode in ("follow", "face"):
                 return self._follow(env, obs)
             reason = self._handover_reason(env, obs)
             if reason is not None:
@@ -470,8 +502,8 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
     what env.step returned after it. seed, when given, seeds the env's reset (its depth noise).
 
     perturb > 0 injects noise as in DART (Laskey et al. 2017): with that probability per step
-    the env runs another move/turn than the expert's (never in a look-around, never instead
-    of stop), drawn from `rng`. ``labels`` keeps the expert's own choices, the training targets:
+    the env runs another move/turn than the expert's (never in a look-around or while it
+    turns to face the goal, never instead of stop), drawn from `rng`. ``labels`` keeps the expert's own choices, the training targets:
     a policy then also learns how the expert recovers from states off its path. Returns the
     per step lists and the outcome (module docstring).
     """
@@ -491,7 +523,8 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
         t0 = time.perf_counter()
         label = action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
-        if perturb > 0 and action != Action.STOP and expert.mode != "look" and rng.random() < perturb:
+        if (perturb > 0 and action != Action.STOP and expert.mode not in ("look", "face")
+                and rng.random() < perturb):
             action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
             expert.executed(action)
         out["labels"].append(label)
