@@ -34,6 +34,8 @@ policy, may read the env's privileged state (``env.house``, ``env.nav``, ``env.g
       out, it hands over to the shortest-path follower for good, which walks to the nearest
       view point of the goal category and stops: every demo succeeds unless the follower
       itself cannot reach the goal.
+  With ``face_goal`` (either expert; `demos collect` turns it on) the stop comes after
+  turns to the nearest goal object, until it is in view (``Expert.face_or_stop``).
   Collisions: before a forward move it checks the step on the navmesh (``env.nav``); a
   step that would be blocked is not taken, FBE is shown the same frame again as if the
   move had been blocked (it marks the obstacle and re-plans), and if it still wants to go

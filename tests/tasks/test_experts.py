@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -210,3 +212,44 @@ def test_perturbed_explore_recovers_and_keeps_its_own_labels(env, demos):
     assert demo["positions"] != demos["explore"][k]["positions"][: len(demo["positions"])]
     with pytest.raises(ValueError, match="rng"):
         run_expert_episode(env, make_expert("explore"), EPISODES[k], perturb=0.2)
+
+
+def test_face_goal_turns_to_the_goal_before_the_stop():
+    """On the TIAGo++ (head camera 1.2 m up, 20 deg down, 55 deg wide) the follower often
+    reaches a view point with the goal out of the image; with face_goal the expert first turns
+    to it: the same path, then only turns, then a stop that sees the goal (or faces it)."""
+    from rimbench.tasks.env import ObjectNavEnv
+
+    env = ObjectNavEnv("objectnav-tiago", split="val", semantic=True, expert=True)
+    try:
+        unseen = 0
+        for index in range(8):
+            runs = {}
+            for face in (False, True):
+                last = {}
+
+                def on_step(obs, obs_info, action, info, last=last):
+                    last["obs"] = obs
+
+                demo = run_expert_episode(env, make_expert("shortest", face_goal=face), index,
+                                          on_step=on_step)
+                x, y = demo["final_position"]
+                goal = min((g.position[:2] for g in env.episode_set.goals(env.episode)),
+                           key=lambda p: math.hypot(p[0] - x, p[1] - y))
+                error = math.remainder(math.atan2(goal[1] - y, goal[0] - x) - demo["final_yaw"],
+                                       math.tau)
+                runs[face] = (demo, goal_in_view(last["obs"]), abs(math.degrees(error)))
+            (plain, plain_seen, _), (faced, faced_seen, faced_error) = runs[False], runs[True]
+            assert plain["success"] == faced["success"] == 1.0
+            n = plain["steps"] - 1
+            assert faced["actions"][:n] == plain["actions"][:n]
+            assert set(faced["actions"][n:-1]) <= {Action.TURN_LEFT, Action.TURN_RIGHT}
+            assert faced["modes"][n:-1] == ["face"] * (faced["steps"] - 1 - n)
+            assert faced["final_position"] == plain["final_position"]
+            assert faced_seen or faced_error <= 15.0 + 1e-6
+            if plain_seen:
+                assert faced["actions"] == plain["actions"]
+            unseen += not plain_seen
+        assert unseen >= 2   # the case the option is for does occur
+    finally:
+        env.close()
