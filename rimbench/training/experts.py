@@ -505,9 +505,10 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
 
     perturb > 0 injects noise as in DART (Laskey et al. 2017): with that probability per step
     the env runs another move/turn than the expert's (never in a look-around or while it
-    turns to face the goal, never instead of stop), drawn from `rng`. ``labels`` keeps the expert's own choices, the training targets:
-    a policy then also learns how the expert recovers from states off its path. Returns the
-    per step lists and the outcome (module docstring).
+    turns to face the goal, never instead of stop), drawn from `rng`. ``labels`` keeps the
+    expert's own choices, the training targets: a policy then also learns how the expert
+    recovers from states off its path. Returns the per step lists and the outcome (module
+    docstring).
     """
     obs, info = env.reset(seed=seed, options={"episode_index": int(episode_index)})
     expert.reset(env, obs)
