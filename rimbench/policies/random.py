@@ -3,8 +3,8 @@
 Each step: `stop` with probability stop_prob (Habitat's random agent stops about once in 50
 steps), look_up / look_down each with look_prob, otherwise move_forward / turn_left /
 turn_right uniformly (`own_stop=False`, for the evaluation's oracle stop: never `stop`, its
-share spread over the three moves). Every batch slot draws from its own numpy Generator seeded with
-(context.seed, slot), so a run is deterministic per seed whatever the batch size.
+share spread over the three moves). Every batch slot draws from its own numpy Generator
+seeded with (context.seed, slot), so a run is deterministic per seed whatever the batch size.
 
 The module is called `random` (rimbench.policies.random); it does not shadow the standard
 library because Python 3 imports are absolute: `import random` anywhere, this package
