@@ -87,6 +87,7 @@ class Expert(abc.ABC):
         self.face_goal = bool(face_goal)
         self.mode = "idle"        # what the last act() did (recorded per step by run_expert_episode)
         self.face_turns = 0
+        self.face_target: np.ndarray | None = None   # the goal centre being turned to
 
     @abc.abstractmethod
     def reset(self, env, obs: dict) -> None:
@@ -98,6 +99,11 @@ class Expert(abc.ABC):
 
     def executed(self, action: int) -> None:
         """The env ran `action` instead of the one act() returned (a demo perturbation)."""
+
+    def follow(self, env, obs: dict) -> int:
+        """The shortest-path follower's action, its `stop` passed through `face_or_stop`."""
+        action = follower_action(env, obs)
+        return self.face_or_stop(env, obs) if action == Action.STOP else action
 
     def face_or_stop(self, env, obs: dict) -> int:
         """The follower says `stop` (a view point reached). With `face_goal`, first turn to the
@@ -146,8 +152,7 @@ class ShortestExpert(Expert):
 
     def act(self, env, obs: dict) -> int:
         self.mode = "follow"
-        action = follower_action(env, obs)
-        return self.face_or_stop(env, obs) if action == Action.STOP else action
+        return self.follow(env, obs)
 
 
 def goal_in_view(obs: dict, goal: int | None = None, fraction: float = 0.005,
@@ -408,8 +413,7 @@ class ExploreExpert(Expert):
         if self.switch_reason is None and self.mode not in ("follow", "face"):
             self.switch_reason, self.switch_step = reason, self.steps
         self.mode = "follow"
-        action = follower_action(env, obs)
-        return self.face_or_stop(env, obs) if action == Action.STOP else action
+        return self.follow(env, obs)
 
     def _forward_ok(self, env) -> bool:
         from rimbench.scenes.navigability import segment_is_navigable
