@@ -366,11 +366,14 @@ def encoders():
 @click.option("--batch", type=int, default=64, show_default=True)
 @click.option("--lr", type=float, default=1e-3, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--near-prob", type=float, default=0.3, show_default=True,
+              help="share of frames in a labelled object's view region, facing it")
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads")
 @click.option("--out", type=click.Path(dir_okay=False), default="baselines/encoders/small-cnn.safetensors",
               show_default=True, help="encoder file to write (safetensors)")
 @user_errors
-def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, threads, out):
+def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, near_prob, threads,
+                      out):
     """Pretrain the small-CNN RGB-D encoder on frames of train-split houses, then freeze it."""
     import shlex
 
@@ -385,13 +388,14 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, t
     torch.set_num_threads(threads)
     path = pretrain_small_encoder(out, benchmark=benchmark_name, houses=houses, frames=frames,
                                   epochs=epochs, batch=batch, lr=lr, seed=seed,
-                                  provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
+                                  near_prob=near_prob, provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
     encoder = SmallCNNEncoder.load(path)
     val = encoder.provenance.get("val_metrics", {})
     ap = val.get("rgb_presence_map")
     click.echo(f"wrote {path}: small-cnn {encoder.rgb_dim}+{encoder.depth_dim} features, "
                f"fingerprint {encoder.fingerprint}, val loss {val.get('loss')}, "
-               f"RGB presence mAP {ap if ap is None else round(ap, 3)}")
+               f"RGB presence mAP {ap if ap is None else round(ap, 3)}, near mAP "
+               f"{val.get('near_map') if val.get('near_map') is None else round(val['near_map'], 3)}")
 
 
 @main.command("train")

@@ -5,13 +5,21 @@
   one look-up or look-down step of the benchmark's tilt angle where the tilt joint allows),
   rendered with the benchmark's robot and camera exactly as the environment builds them
   (rimbench.sim.world.World, rimbench.sim.render.Renderer, House.navmesh, House.object_of_geom).
+  A share `near_prob` of the frames is taken instead inside a random labelled object's view
+  region (navigable cells within 1 m of its footprint, where ObjectNav's view points lie),
+  looking towards it (yaw jittered by up to 45 deg): uniform poses rarely stand where an
+  episode ends, and those are the frames the learned stop must tell apart.
   Targets per frame from rimbench.training.targets.semantic_targets (shared with the
   demonstrations): `area` (N, C) the pixel fraction of each category and `presence` (N, C)
-  = area >= PRESENCE_FRACTION (0.1%, 20 px at 160 x 120).
+  = area >= PRESENCE_FRACTION (0.1%, 20 px at 160 x 120); and `near` (N, C): the category is
+  present and the camera stands in the view region of one of its instances, i.e. "a stop
+  here for this category would be at its goal" (the success region itself is the view
+  points, a subset of the region).
 - `pretrain_small_encoder(...)`: trains `SmallCNNEncoder` with auxiliary heads, drops them
   and saves the frozen encoder with its provenance. Heads: RGB features -> per-category
   presence (BCE) and area (smooth L1 on sqrt(area), which spreads the many small objects);
-  depth features -> a 30 x 40 depth map (L1 on depth / far clip) and presence (BCE).
+  depth features -> a 30 x 40 depth map (L1 on depth / far clip) and presence (BCE); both
+  towers' features together -> near (BCE).
   AdamW, cosine learning rate with a short warm-up, grad-norm clip 5, random horizontal
   flips; at the end BatchNorm's running statistics are recomputed exactly on up to 2,048
   train frames under the final weights (what the frozen encoder then applies). About 10%
@@ -35,6 +43,8 @@ from rimbench.resources import source_revision
 from rimbench.training.targets import PRESENCE_FRACTION, semantic_targets
 
 TILT_PROB = 1 / 3               # share of frames looking one tilt step up or down
+NEAR_PROB = 0.3                 # share of frames in an object's view region, facing it
+NEAR_YAW_JITTER = math.pi / 4   # rad either side of the direction to the object
 DEPTH_TARGET_SIZE = (30, 40)    # H x W of the depth-reconstruction target
 AREA_BETA = 0.05                # smooth-L1 beta on sqrt(area)
 VAL_FRACTION = 0.1
@@ -50,6 +60,7 @@ class FrameSet:
     depth: np.ndarray        # (N, H, W, 1) float16 metres
     presence: np.ndarray     # (N, C) bool
     area: np.ndarray         # (N, C) float32 pixel fraction
+    near: np.ndarray         # (N, C) bool: present and standing in its view region
     house: np.ndarray        # (N,) int64 house seed of each frame
     pose: np.ndarray         # (N, 4) float64 x, y, yaw (rad), camera tilt (deg)
     categories: tuple[str, ...]
@@ -65,7 +76,7 @@ class FrameSet:
         """Frames at `index` (a slice gives views, no copy)."""
         index = index if isinstance(index, slice) else np.asarray(index)
         return FrameSet(self.rgb[index], self.depth[index], self.presence[index],
-                        self.area[index], self.house[index], self.pose[index], self.categories,
+                        self.area[index], self.near[index], self.house[index], self.pose[index], self.categories,
                         self.depth_range, self.camera, self.benchmark, dict(self.info))
 
 
@@ -120,9 +131,69 @@ def _check_train_seeds(seeds) -> list[int]:
     return seeds
 
 
+@dataclass
+class _ViewRegions:
+    """Per category, the union of its instances' view regions on the navigation grid, and
+    each instance's region cells and footprint centre (to place frames facing it)."""
+
+    masks: np.ndarray                                   # (C, rows, cols) bool
+    instances: list[tuple[int, np.ndarray, np.ndarray]]  # (category, centre xy, cells (k, 2))
+
+
+def _view_regions(house, nav, categories) -> _ViewRegions:
+    from rimbench.scenes.house import view_region
+
+    index = {c: i for i, c in enumerate(categories)}
+    masks = np.zeros((len(categories), *nav.navigable.shape), dtype=bool)
+    instances = []
+    for obj in house.objects:
+        if obj.category not in index:
+            continue
+        region = view_region(nav, obj.footprint)
+        if not region.any():
+            continue
+        c = index[obj.category]
+        masks[c] |= region
+        centre = np.asarray(obj.footprint, dtype=float).mean(axis=0)
+        instances.append((c, centre, np.argwhere(region)))
+    return _ViewRegions(masks, instances)
+
+
+def _face_objects(rng, nav, regions: _ViewRegions, positions: np.ndarray, yaws: np.ndarray,
+                  near_prob: float) -> None:
+    """Move a share near_prob of the poses (in place) into the view region of a labelled
+    instance (category drawn uniformly among the house's, then one of its instances), facing
+    it up to NEAR_YAW_JITTER off."""
+    chosen = rng.random(len(positions)) < near_prob
+    if not regions.instances or not chosen.any():
+        return
+    by_category: dict[int, list[int]] = {}
+    for k, (c, _, _) in enumerate(regions.instances):
+        by_category.setdefault(c, []).append(k)
+    cats = sorted(by_category)
+    res = nav.resolution
+    for i in np.nonzero(chosen)[0]:
+        options = by_category[cats[rng.integers(len(cats))]]
+        _, centre, cells = regions.instances[options[rng.integers(len(options))]]
+        cell = cells[rng.integers(len(cells))]
+        xy = nav.grid.cell_to_world(cell) + rng.uniform(-0.45 * res, 0.45 * res, 2)   # stays inside the navigable cell
+        positions[i, :2] = xy
+        yaws[i] = math.atan2(centre[1] - xy[1], centre[0] - xy[0]) + \
+            rng.uniform(-NEAR_YAW_JITTER, NEAR_YAW_JITTER)
+
+
+def _in_regions(nav, regions: _ViewRegions, xy, num_categories: int) -> np.ndarray:
+    """(C,) bool: whether position xy lies in each category's view region."""
+    r, c = (int(np.asarray(v).ravel()[0]) for v in nav.grid.world_to_cell(np.asarray(xy)[:2]))
+    rows, cols = regions.masks.shape[1:]
+    if not (0 <= r < rows and 0 <= c < cols):
+        return np.zeros(num_categories, dtype=bool)
+    return regions.masks[:, r, c].copy()
+
+
 def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: int = 400,
                    rng_seed: int = 0, progress: bool = True, camera=None,
-                   tilt_prob: float = TILT_PROB) -> FrameSet:
+                   tilt_prob: float = TILT_PROB, near_prob: float = NEAR_PROB) -> FrameSet:
     """Render RGB-D + semantic frames at random navigable poses of train-split houses.
 
     benchmark: a name, a TOML path or a Benchmark (robot + camera). seeds: house seeds (an
@@ -149,6 +220,8 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
     per_house = int(frames_per_house)
     if per_house < 1:
         raise RimbenchError(f"frames_per_house={frames_per_house}: must be >= 1")
+    if not 0.0 <= float(near_prob) <= 1.0:
+        raise RimbenchError(f"near_prob={near_prob}: must be in [0, 1]")
     embodiment = get_embodiment(bench.robot)
     categories = tuple(bench.categories)
     C = len(categories)
@@ -158,6 +231,7 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
     depth = np.empty((n, H, W, 1), dtype=np.float16)
     area = np.zeros((n, C), dtype=np.float32)
     presence = np.zeros((n, C), dtype=bool)
+    near = np.zeros((n, C), dtype=bool)
     pose = np.zeros((n, 4), dtype=np.float64)
     house_of = np.repeat(np.asarray(seeds, dtype=np.int64), per_house)
     min_pixels = presence_min_pixels(H, W)
@@ -176,6 +250,8 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
                 rng = np.random.default_rng([int(rng_seed), int(seed)])
                 positions = nav.sample(rng, per_house)
                 yaws = rng.uniform(-math.pi, math.pi, per_house)
+                regions = _view_regions(house, nav, categories)
+                _face_objects(rng, nav, regions, positions, yaws, near_prob)
                 base_tilt = world.camera_tilt_deg()
                 lo, hi = world.tilt_range_deg()
                 options = [t for t in (base_tilt + step, base_tilt - step)
@@ -196,16 +272,18 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
                     seg = frame.segmentation
                     sem = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
                     presence[k], area[k] = semantic_targets(sem, C)
+                    near[k] = presence[k] & _in_regions(nav, regions, positions[i], C)
                     k += 1
                     bar.update(1)
             finally:
                 renderer.close()
     finally:
         bar.close()
-    return FrameSet(rgb=rgb, depth=depth, presence=presence, area=area, house=house_of,
+    return FrameSet(rgb=rgb, depth=depth, presence=presence, area=area, near=near, house=house_of,
                     pose=pose, categories=categories, depth_range=tuple(spec.depth_range),
                     camera=spec.name, benchmark=bench.name,
                     info={"image": [H, W], "rng_seed": int(rng_seed), "tilt_prob": tilt_prob,
+                          "near_prob": float(near_prob),
                           "presence_min_pixels": min_pixels, "frames_per_house": per_house})
 
 
@@ -255,6 +333,7 @@ def _make_heads(config, categories: int):
         "rgb_presence": nn.Linear(config.rgb_dim, categories),
         "rgb_area": nn.Linear(config.rgb_dim, categories),
         "depth_presence": nn.Linear(config.depth_dim, categories),
+        "near": nn.Linear(config.rgb_dim + config.depth_dim, categories),
         "depth_map": nn.Sequential(nn.Linear(config.depth_dim, 256), nn.ReLU(),
                                    nn.Linear(256, h * w)),
     })
@@ -272,6 +351,7 @@ class _Batches:
         self.net = net
         self.presence = torch.from_numpy(frames.presence[index].astype(np.float32))
         self.area = torch.from_numpy(np.sqrt(frames.area[index]).astype(np.float32))
+        self.near = torch.from_numpy(frames.near[index].astype(np.float32))
         # depth-map targets: depth / far at the encoder's input size, area-averaged
         targets = []
         with torch.no_grad():
@@ -288,7 +368,7 @@ class _Batches:
         rows = np.asarray(rows)
         view = object.__new__(_Batches)
         view.net, view.frames, view.index = self.net, self.frames, self.index[rows]
-        view.presence, view.area = self.presence[rows], self.area[rows]
+        view.presence, view.area, view.near = self.presence[rows], self.area[rows], self.near[rows]
         view.depth_map = self.depth_map[rows]
         return view
 
@@ -308,22 +388,25 @@ class _Batches:
             depth = torch.where(f, depth.flip(-1), depth)
             target = torch.where(f, target.flip(-1), target)
         return rgb, depth, {"presence": self.presence[rows_np], "area": self.area[rows_np],
-                            "depth_map": target}
+                            "near": self.near[rows_np], "depth_map": target}
 
 
 def _losses(net, heads, rgb, depth, targets) -> dict:
+    import torch
     import torch.nn.functional as F
 
     fr, fd = net(rgb, depth)
     out = {"rgb_presence": heads["rgb_presence"](fr), "rgb_area": heads["rgb_area"](fr),
            "depth_presence": heads["depth_presence"](fd),
-           "depth_map": heads["depth_map"](fd).view_as(targets["depth_map"])}
+           "depth_map": heads["depth_map"](fd).view_as(targets["depth_map"]),
+           "near": heads["near"](torch.cat([fr, fd], dim=-1))}
     losses = {
         "rgb_presence": F.binary_cross_entropy_with_logits(out["rgb_presence"], targets["presence"]),
         "rgb_area": F.smooth_l1_loss(out["rgb_area"], targets["area"], beta=AREA_BETA),
         "depth_map": F.l1_loss(out["depth_map"], targets["depth_map"]),
         "depth_presence": F.binary_cross_entropy_with_logits(out["depth_presence"],
                                                              targets["presence"]),
+        "near": F.binary_cross_entropy_with_logits(out["near"], targets["near"]),
     }
     losses["loss"] = sum(losses.values())
     return {"losses": losses, "outputs": out}
@@ -337,7 +420,7 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
         return {}
     net.eval(), heads.eval()
     sums: dict[str, float] = {}
-    rgb_scores, depth_scores = [], []
+    rgb_scores, depth_scores, near_scores = [], [], []
     with torch.no_grad():
         for s in range(0, len(data), batch):
             rows = np.arange(s, min(len(data), s + batch))
@@ -347,6 +430,7 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
                 sums[k] = sums.get(k, 0.0) + float(v) * len(rows)
             rgb_scores.append(torch.sigmoid(result["outputs"]["rgb_presence"]).numpy())
             depth_scores.append(torch.sigmoid(result["outputs"]["depth_presence"]).numpy())
+            near_scores.append(torch.sigmoid(result["outputs"]["near"]).numpy())
     n = len(data)
     metrics = {k: v / n for k, v in sums.items()}
     labels = data.presence.numpy() > 0.5
@@ -356,6 +440,9 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
     metrics["depth_presence_acc"] = float(((depth_scores > 0.5) == labels).mean())
     metrics["depth_presence_map"] = mean_average_precision(depth_scores, labels)
     metrics["depth_map_l1_m"] = metrics["depth_map"] * far
+    metrics["near_map"] = mean_average_precision(np.concatenate(near_scores),
+                                                 data.near.numpy() > 0.5)
+    metrics["near_rate"] = float((data.near.numpy() > 0.5).mean())
     metrics["positive_rate"] = float(labels.mean())
     return metrics
 
@@ -386,8 +473,9 @@ def _recalibrate_batchnorm(net, data: _Batches, max_frames: int = 2048, batch: i
 
 
 def _fmt(metrics: dict) -> str:
-    keys = ("loss", "rgb_presence", "rgb_area", "depth_map", "depth_presence",
-            "rgb_presence_acc", "rgb_presence_map", "depth_presence_map", "depth_map_l1_m")
+    keys = ("loss", "rgb_presence", "rgb_area", "depth_map", "depth_presence", "near",
+            "rgb_presence_acc", "rgb_presence_map", "depth_presence_map", "near_map",
+            "depth_map_l1_m")
     return " ".join(f"{k} {metrics[k]:.4f}" for k in keys
                     if k in metrics and metrics[k] is not None)
 
@@ -401,7 +489,7 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
                            lr: float = 1e-3, seed: int = 0, progress: bool = True,
                            provenance: dict | None = None, data: FrameSet | None = None,
                            camera=None, config=None, weight_decay: float = 1e-4,
-                           log=None) -> Path:
+                           log=None, near_prob: float = NEAR_PROB) -> Path:
     """Train the small-CNN encoder on `frames` frames of the first `houses` train houses
     (or on a given FrameSet `data`), save it to `out_path` (heads dropped) and return the path.
 
@@ -426,7 +514,8 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
         seeds = train_seeds(houses)
         data = collect_frames(benchmark, seeds=seeds,
                               frames_per_house=math.ceil(int(frames) / len(seeds)),
-                              rng_seed=seed, progress=progress, camera=camera)
+                              rng_seed=seed, progress=progress, camera=camera,
+                              near_prob=near_prob)
         if len(data) > int(frames):
             data = data.subset(slice(0, int(frames)))
     if len(data) < 2:
@@ -525,10 +614,10 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
     if record["command"] is None:
         record["command"] = (f"pretrain_small_encoder({str(out_path)!r}, benchmark="
                              f"{data.benchmark!r}, houses={houses}, frames={frames}, "
-                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed})")
+                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed}, near_prob={near_prob})")
     record.update(provenance or {})
     encoder = SmallCNNEncoder(config, state_dict=net.state_dict(), provenance=record)
     path = encoder.save(out_path)
     log(f"wrote {path}: encoder {encoder.fingerprint}, val "
-        f"{_fmt({k: final_val.get(k) for k in ('loss', 'rgb_presence_map', 'depth_map_l1_m')})}")
+        f"{_fmt({k: final_val.get(k) for k in ('loss', 'rgb_presence_map', 'near_map', 'depth_map_l1_m')})}")
     return path
