@@ -368,12 +368,15 @@ def encoders():
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--near-prob", type=float, default=0.3, show_default=True,
               help="share of frames in a labelled object's view region, facing it")
+@click.option("--near-head/--no-near-head", default=True, show_default=True,
+              help="train the 'near' target (present and within 1 m); --near-prob 0 "
+                   "--no-near-head is the recipe before it")
 @click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads")
 @click.option("--out", type=click.Path(dir_okay=False), default="baselines/encoders/small-cnn.safetensors",
               show_default=True, help="encoder file to write (safetensors)")
 @user_errors
-def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, near_prob, threads,
-                      out):
+def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, near_prob, near_head,
+                      threads, out):
     """Pretrain the small-CNN RGB-D encoder on frames of train-split houses, then freeze it."""
     import shlex
 
@@ -388,7 +391,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
     torch.set_num_threads(threads)
     path = pretrain_small_encoder(out, benchmark=benchmark_name, houses=houses, frames=frames,
                                   epochs=epochs, batch=batch, lr=lr, seed=seed,
-                                  near_prob=near_prob, provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
+                                  near_prob=near_prob, near_head=near_head, provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
     encoder = SmallCNNEncoder.load(path)
     val = encoder.provenance.get("val_metrics", {})
     ap = val.get("rgb_presence_map")

@@ -164,6 +164,8 @@ def _face_objects(rng, nav, regions: _ViewRegions, positions: np.ndarray, yaws: 
     """Move a share near_prob of the poses (in place) into the view region of a labelled
     instance (category drawn uniformly among the house's, then one of its instances), facing
     it up to NEAR_YAW_JITTER off."""
+    if near_prob <= 0:
+        return                      # no draw: near_prob=0 renders the earlier recipe's poses
     chosen = rng.random(len(positions)) < near_prob
     if not regions.instances or not chosen.any():
         return
@@ -325,18 +327,20 @@ def _split(frames: FrameSet, seed: int) -> tuple[np.ndarray, np.ndarray, str]:
     return np.nonzero(~is_val)[0], np.nonzero(is_val)[0], how
 
 
-def _make_heads(config, categories: int):
+def _make_heads(config, categories: int, near: bool = True):
     from torch import nn
 
     h, w = DEPTH_TARGET_SIZE
-    return nn.ModuleDict({
+    heads = nn.ModuleDict({
         "rgb_presence": nn.Linear(config.rgb_dim, categories),
         "rgb_area": nn.Linear(config.rgb_dim, categories),
         "depth_presence": nn.Linear(config.depth_dim, categories),
-        "near": nn.Linear(config.rgb_dim + config.depth_dim, categories),
         "depth_map": nn.Sequential(nn.Linear(config.depth_dim, 256), nn.ReLU(),
                                    nn.Linear(256, h * w)),
     })
+    if near:   # created last, so without it the other heads start as in the earlier recipe
+        heads["near"] = nn.Linear(config.rgb_dim + config.depth_dim, categories)
+    return heads
 
 
 class _Batches:
@@ -398,16 +402,17 @@ def _losses(net, heads, rgb, depth, targets) -> dict:
     fr, fd = net(rgb, depth)
     out = {"rgb_presence": heads["rgb_presence"](fr), "rgb_area": heads["rgb_area"](fr),
            "depth_presence": heads["depth_presence"](fd),
-           "depth_map": heads["depth_map"](fd).view_as(targets["depth_map"]),
-           "near": heads["near"](torch.cat([fr, fd], dim=-1))}
+           "depth_map": heads["depth_map"](fd).view_as(targets["depth_map"])}
     losses = {
         "rgb_presence": F.binary_cross_entropy_with_logits(out["rgb_presence"], targets["presence"]),
         "rgb_area": F.smooth_l1_loss(out["rgb_area"], targets["area"], beta=AREA_BETA),
         "depth_map": F.l1_loss(out["depth_map"], targets["depth_map"]),
         "depth_presence": F.binary_cross_entropy_with_logits(out["depth_presence"],
                                                              targets["presence"]),
-        "near": F.binary_cross_entropy_with_logits(out["near"], targets["near"]),
     }
+    if "near" in heads:
+        out["near"] = heads["near"](torch.cat([fr, fd], dim=-1))
+        losses["near"] = F.binary_cross_entropy_with_logits(out["near"], targets["near"])
     losses["loss"] = sum(losses.values())
     return {"losses": losses, "outputs": out}
 
@@ -430,7 +435,8 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
                 sums[k] = sums.get(k, 0.0) + float(v) * len(rows)
             rgb_scores.append(torch.sigmoid(result["outputs"]["rgb_presence"]).numpy())
             depth_scores.append(torch.sigmoid(result["outputs"]["depth_presence"]).numpy())
-            near_scores.append(torch.sigmoid(result["outputs"]["near"]).numpy())
+            if "near" in result["outputs"]:
+                near_scores.append(torch.sigmoid(result["outputs"]["near"]).numpy())
     n = len(data)
     metrics = {k: v / n for k, v in sums.items()}
     labels = data.presence.numpy() > 0.5
@@ -440,8 +446,9 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
     metrics["depth_presence_acc"] = float(((depth_scores > 0.5) == labels).mean())
     metrics["depth_presence_map"] = mean_average_precision(depth_scores, labels)
     metrics["depth_map_l1_m"] = metrics["depth_map"] * far
-    metrics["near_map"] = mean_average_precision(np.concatenate(near_scores),
-                                                 data.near.numpy() > 0.5)
+    if near_scores:
+        metrics["near_map"] = mean_average_precision(np.concatenate(near_scores),
+                                                     data.near.numpy() > 0.5)
     metrics["near_rate"] = float((data.near.numpy() > 0.5).mean())
     metrics["positive_rate"] = float(labels.mean())
     return metrics
@@ -489,7 +496,8 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
                            lr: float = 1e-3, seed: int = 0, progress: bool = True,
                            provenance: dict | None = None, data: FrameSet | None = None,
                            camera=None, config=None, weight_decay: float = 1e-4,
-                           log=None, near_prob: float = NEAR_PROB) -> Path:
+                           log=None, near_prob: float = NEAR_PROB,
+                           near_head: bool = True) -> Path:
     """Train the small-CNN encoder on `frames` frames of the first `houses` train houses
     (or on a given FrameSet `data`), save it to `out_path` (heads dropped) and return the path.
 
@@ -527,7 +535,7 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
 
     torch.manual_seed(int(seed))
     net = SmallCNN(config)
-    heads = _make_heads(config, C)
+    heads = _make_heads(config, C, near=near_head)
     params = list(net.parameters()) + list(heads.parameters())
     optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
     train_idx, val_idx, how = _split(data, seed)
@@ -614,7 +622,8 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
     if record["command"] is None:
         record["command"] = (f"pretrain_small_encoder({str(out_path)!r}, benchmark="
                              f"{data.benchmark!r}, houses={houses}, frames={frames}, "
-                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed}, near_prob={near_prob})")
+                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed}, near_prob={near_prob}, "
+                             f"near_head={near_head})")
     record.update(provenance or {})
     encoder = SmallCNNEncoder(config, state_dict=net.state_dict(), provenance=record)
     path = encoder.save(out_path)

@@ -322,6 +322,55 @@ def test_collect_frames_matches_renderer(frames):
         collect_frames(seeds=[0], frames_per_house=1, progress=False)
 
 
+def test_near_frames_stand_within_a_metre_of_an_instance_and_face_it():
+    """near_prob=1: every frame stands in a labelled object's view region looking at it, and
+    `near` marks exactly the visible categories with an instance footprint within 1 m."""
+    import math
+
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.scenes.house import VIEW_RADIUS, _distance_to_polygon, load_house
+    from rimbench.tasks.benchmark import get_benchmark
+
+    frames = collect_frames(seeds=[1000], frames_per_house=30, camera=SMALL_CAMERA,
+                            progress=False, near_prob=1.0)
+    bench = get_benchmark("objectnav-tiago")
+    embodiment = get_embodiment(bench.robot)
+    house = load_house(1000)
+    nav = house.navmesh(embodiment.radius, embodiment.height)
+    cats = list(frames.categories)
+    labelled = [o for o in house.objects if o.category in cats]
+    slack = nav.resolution * math.sqrt(2)     # the region is cell centres within 1 m
+    facing = 0
+    for k in range(len(frames)):
+        xy = frames.pose[k, :2]
+        assert nav.is_navigable(xy)
+        dist = {o.instance_id: float(_distance_to_polygon(xy[None], np.asarray(o.footprint))[0])
+                for o in labelled}
+        close = {o.category for o in labelled if dist[o.instance_id] <= VIEW_RADIUS - slack}
+        far = {o.category for o in labelled} - {o.category for o in labelled
+                                                if dist[o.instance_id] <= VIEW_RADIUS + slack}
+        assert min(dist.values()) <= VIEW_RADIUS + slack, f"frame {k}: no object within 1 m"
+        for c, name in enumerate(cats):
+            if frames.near[k, c]:
+                assert frames.presence[k, c] and name not in far
+            elif name in close:
+                assert not frames.presence[k, c]
+        # the yaw points at some close object's footprint centre within the 45 deg jitter
+        yaw = frames.pose[k, 2]
+        for o in labelled:
+            if dist[o.instance_id] <= VIEW_RADIUS + slack:
+                cx, cy = np.asarray(o.footprint).mean(axis=0)
+                off = math.atan2(cy - xy[1], cx - xy[0]) - yaw
+                if abs(math.atan2(math.sin(off), math.cos(off))) <= math.pi / 4 + 1e-6:
+                    facing += 1
+                    break
+    assert facing == len(frames)
+    assert frames.near.any(1).mean() > 0.5       # facing an object usually sees it
+    assert frames.info["near_prob"] == 1.0
+    with pytest.raises(RimbenchError, match="near_prob"):
+        collect_frames(seeds=[1000], frames_per_house=1, progress=False, near_prob=1.5)
+
+
 def test_pretrain_tiny_run_learns_and_writes_loadable_file(tmp_path):
     lines = []
     path = pretrain_small_encoder(tmp_path / "enc.safetensors", houses=1, frames=48, epochs=2,
@@ -333,7 +382,7 @@ def test_pretrain_tiny_run_learns_and_writes_loadable_file(tmp_path):
     assert prov["frames"] == 48 and prov["houses"] == [1000] and prov["epochs"] == 2
     assert prov["note"] == "test" and "git_revision" in prov and prov["command"]
     assert len(prov["history"]) == 2
-    for key in ("loss", "rgb_presence_acc", "rgb_presence_map", "depth_map_l1_m"):
+    for key in ("loss", "rgb_presence_acc", "rgb_presence_map", "near", "depth_map_l1_m"):
         assert key in prov["val_metrics"]
     assert any("val:" in line for line in lines)
     f_rgb, f_depth = e.encode(*_images(2))
