@@ -248,12 +248,15 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
 @click.option("--lidar-guard", type=float, default=None,
               help="rim/gru/episodic on a robot with a lidar: no move_forward while it sees an "
                    "obstacle in the path closer than this (m; default 0.5, 0 = off)")
+@click.option("--stop-threshold", type=float, default=None,
+              help="rim/gru/episodic: take the argmax stop only when its probability is at "
+                   "least this (default 0: plain argmax)")
 @click.option("--oracle-stop", is_flag=True,
               help="diagnostic: withhold the policy's own stop and stop for it the first step "
                    "within the success region (rim, gru, episodic, random)")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, lidar_guard, oracle_stop, **camera):
+        video, checkpoint, lidar_guard, stop_threshold, oracle_stop, **camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -270,7 +273,9 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                        camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
                        plots=plots, video=video, oracle_stop=oracle_stop,
                        policy_kwargs={k: v for k, v in (("checkpoint", checkpoint),
-                                                        ("lidar_guard", lidar_guard)) if v is not None} or None)
+                                                        ("lidar_guard", lidar_guard),
+                                                        ("stop_threshold", stop_threshold))
+                                     if v is not None} or None)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))

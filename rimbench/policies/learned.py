@@ -22,6 +22,11 @@ floor within about 1.4 m, so low furniture right in front is invisible to the po
 `own_stop=False` withholds the model's `stop` (the next best action is taken instead); the
 evaluation's oracle stop (rimbench.tasks.evaluation) uses it to ask how far the navigation
 alone gets.
+
+`stop_threshold=tau` (default 0: plain argmax, the paper's rule) takes the argmax `stop` only
+when its softmax probability is at least tau, else the next best action. With six actions an
+argmax stop can win on a fifth of the mass when the moves split the rest (an unfamiliar
+state); tau = 0.5 asks that stopping be likelier than all moves together.
 """
 
 from __future__ import annotations
@@ -46,7 +51,8 @@ class LearnedPolicy(Policy):
     default_checkpoint: ClassVar[str] = ""
 
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
-                 threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True):
+                 threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True,
+                 stop_threshold: float = 0.0):
         import torch
 
         from rimbench.policies.encoders import load_encoder
@@ -85,6 +91,9 @@ class LearnedPolicy(Policy):
         self.last_pose: list[np.ndarray | None] = [None] * self.num_envs
         self.last_logits = [None] * self.num_envs
         self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})
+        if not 0.0 <= float(stop_threshold) < 1.0:
+            raise RimbenchError(f"stop_threshold={stop_threshold}: a probability in [0, 1)")
+        self.stop_threshold = float(stop_threshold)
         if lidar_guard < 0:
             raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
         self.guard = None
@@ -137,7 +146,8 @@ class LearnedPolicy(Policy):
             if self.last_pose[i] is not None and self.last_logits[i] is not None:
                 moved = CollisionMask.pose_changed(self.last_pose[i], pose)
                 if self.mask.record(i, moved):     # collision: next best from the same logits
-                    actions[i] = self.mask.choose(i, self.last_logits[i], self.withheld)
+                    actions[i] = self.mask.choose(i, self.last_logits[i],
+                                                  self._withheld(self.last_logits[i]))
                     continue
             self.last_pose[i] = pose
             run.append(i)
@@ -157,13 +167,26 @@ class LearnedPolicy(Policy):
             self.state = _assign_state(self.state, idx, new, dim)
             for k, i in enumerate(run):
                 self.last_logits[i] = logits[k].clone()
-                actions[i] = self.mask.choose(i, logits[k], self.withheld)
+                withheld = self._withheld(logits[k])
+                actions[i] = self.mask.choose(i, logits[k], withheld)
                 if self.guard is not None:
                     actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
-                                                   logits[k], self.mask, self.withheld)
+                                                   logits[k], self.mask, withheld)
                 self.prev_action[i] = actions[i]
                 self.step_index[i] += 1
         return actions
+
+    def _withheld(self, logits) -> frozenset[int]:
+        """The actions not to take from these logits: the withheld stop (own_stop=False), or
+        a stop below the stop threshold."""
+        import torch
+
+        stop = int(Action.STOP)
+        if self.stop_threshold <= 0 or stop in self.withheld:
+            return self.withheld
+        if float(torch.softmax(logits.float(), -1)[stop]) < self.stop_threshold:
+            return self.withheld | {stop}
+        return self.withheld
 
 
 class LidarGuard:

@@ -411,6 +411,31 @@ def test_withheld_stop_takes_the_next_best_action(checkpoints):
     assert chosen[False] == [Action.MOVE_FORWARD, Action.TURN_RIGHT, Action.LOOK_UP]
 
 
+def test_stop_threshold_takes_the_argmax_stop_only_when_likely_enough(checkpoints):
+    """stop_threshold=tau: an argmax stop below tau gives the next best action; at or above
+    tau it stops; 0 is plain argmax; a threshold outside [0, 1) is refused."""
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    rng = np.random.default_rng(2)
+    obs = {"rgb": rng.integers(0, 255, (1, 48, 64, 3), dtype=np.uint8),
+           "depth": rng.uniform(0.5, 5, (1, 48, 64, 1)).astype(np.float32),
+           "gps": np.zeros((1, 2), np.float32), "compass": np.zeros((1, 1), np.float32),
+           "objectgoal": np.array([[3]])}
+    logits = torch.tensor([[1.0, 0.5, 0.9, 0.0, 0.0, 0.0]])   # p(stop) = 0.27, the argmax
+    p_stop = float(torch.softmax(logits, -1)[0, 0])
+    for tau, want in ((0.0, Action.STOP), (p_stop - 1e-3, Action.STOP),
+                      (p_stop + 1e-3, Action.TURN_LEFT), (0.5, Action.TURN_LEFT)):
+        policy = make_policy("gru", context, checkpoint=str(checkpoints["gru"]), stop_threshold=tau)
+        policy.reset(0, 3)
+        real_step = policy.model.step
+        policy.model.step = lambda obs_t, state, real=real_step: (logits, real(obs_t, state)[1])
+        assert policy.act(obs)[0] == want, tau
+    with pytest.raises(RimbenchError, match="stop_threshold"):
+        make_policy("gru", context, checkpoint=str(checkpoints["gru"]), stop_threshold=1.0)
+
+
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
