@@ -421,13 +421,16 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--no-agent-pose", is_flag=True, help="no gps/compass input")
 @click.option("--aux", default="all", show_default=True,
               help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
+@click.option("--goal-swap", type=float, default=0.0, show_default=True,
+              help="weight of a loss against stopping at the demos' stops under another goal "
+                   "(0: off, the paper's losses)")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="also write the best checkpoint here as an inference model in float16 (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, aux, seed, threads, export):
+                  no_agent_pose, aux, goal_swap, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
     import shlex
     import sys
@@ -447,7 +450,9 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model["map_positions"] = False
     if no_agent_pose:
         model["agent_pose"] = False
-    overrides = {"seed": seed}
+    if goal_swap < 0:
+        raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
+    overrides = {"seed": seed, "goal_swap": goal_swap}
     if epochs is not None:
         overrides["epochs"] = epochs
     out = out or f"runs/{policy}-{config_name}"

@@ -53,6 +53,7 @@ class TrainConfig:
     clip: float = 5.0
     val_fraction: float = 0.05
     seed: int = 0
+    goal_swap: float = 0.0            # weight of the swapped-goal stop loss (0: off, the paper)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -173,23 +174,61 @@ def windows(group: list[Sequence], window: int):
 
 # ----------------------------------------------------------------------------- loops
 
+def swapped_goals(group: list[Sequence], rng: np.random.Generator, num_categories: int) -> torch.Tensor:
+    """Per episode another goal category, none of whose pixels the stop frame (the last step)
+    shows: with that goal the expert would not have stopped there."""
+    goals = []
+    for q in group:
+        absent = [c for c in range(num_categories) if c != q.goal and q.presence[-1, c] < 0.5]
+        goals.append(int(rng.choice(absent)) if absent else q.goal)
+    return torch.tensor(goals, dtype=torch.long)
+
+
 def run_batch(model, group: list[Sequence], window: int, optimizer=None, scheduler=None,
-              clip: float = 5.0, generator: torch.Generator | None = None) -> dict[str, float]:
+              clip: float = 5.0, generator: torch.Generator | None = None,
+              goal_swap: float = 0.0, swap_stats: bool = False) -> dict[str, float]:
     """One batch of episodes through all its TBPTT windows; optimises when given an optimizer.
 
     Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"} and the
     counts behind the stop statistics of `_means`: "episodes", "stop_label" (steps labelled
     stop), "stop_hit" (of those, predicted stop) and "stop_false" (stop predicted elsewhere).
+
+    With `goal_swap` > 0 or `swap_stats` the episodes also run a second time with another
+    goal (`swapped_goals`), memory carried the same way: "swap_stop" counts the stop steps
+    where that pass still predicts stop (a stop that ignores the goal), and `goal_swap`
+    weighs a loss -log(1 - p(stop)) there (the "goal_swap" sum), added to the total.
     """
     from rimbench.policies.models import STOP, detach_state
 
     sums: dict[str, float] = {"episodes": float(len(group))}
-    state = None
+    state = swap_state = None
+    swap = goal_swap > 0 or swap_stats
+    if swap:
+        seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator)) if generator is not None else 0
+        other = swapped_goals(group, np.random.default_rng(seed), group[0].presence.shape[1])
     for start in windows(group, window):
         batch = make_batch(group, start, window)
         kwargs = {"generator": generator} if model.kind == "rim" else {}
         out = model.forward_window(batch, state, aux=True, **kwargs)
         losses = model.loss(batch, out)
+        if swap:
+            swapped = dict(batch, objectgoal=other)
+            out_swap = model.forward_window(swapped, swap_state, aux=False)
+            swap_state = detach_state(out_swap["state"])
+            at_stop = (batch["action"] == STOP) & batch["mask"]
+            logp = torch.log_softmax(out_swap["logits"], -1)
+            # -log(1 - p(stop)) = -log(sum of the other actions' probabilities), weighted and
+            # normalised as L_AP, so at goal_swap = 1 the swapped stop counts as much as the real one
+            not_stop = torch.logsumexp(torch.cat([logp[..., :STOP], logp[..., STOP + 1:]], -1), -1)
+            w = batch["weight"] * batch["mask"].to(batch["weight"].dtype)
+            has = w.sum(1) > 0
+            swap_loss = ((-(w * at_stop * not_stop)).sum(1)[has] / w.sum(1)[has]).mean() \
+                if bool(has.any()) else not_stop.sum() * 0.0
+            sums["swap_stop"] = sums.get("swap_stop", 0.0) + float(
+                ((out_swap["logits"].argmax(-1) == STOP) & at_stop).sum())
+            if goal_swap > 0:
+                losses["goal_swap"] = swap_loss
+                losses["total"] = losses["total"] + goal_swap * swap_loss
         if optimizer is not None:
             optimizer.zero_grad(set_to_none=True)
             losses["total"].backward()
@@ -211,19 +250,23 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
     return sums
 
 
-COUNTS = ("n", "correct", "episodes", "stop_label", "stop_hit", "stop_false")
+COUNTS = ("n", "correct", "episodes", "stop_label", "stop_hit", "stop_false", "swap_stop")
 
 
 def _means(sums: dict[str, float]) -> dict[str, float]:
     """Step-weighted loss means, action accuracy, and the stop statistics: `stop_recall` (the
     demonstrations' stop steps the argmax gets right) and `false_stops` (argmax stops at other
     steps, per episode). With teacher forcing every false stop would end a real episode
-    early, so these say more about the learned stop than the accuracy does."""
+    early, so these say more about the learned stop than the accuracy does. With the
+    swapped-goal pass, `swap_stops`: the stop steps still predicted stop under another goal
+    (as high as `stop_recall` when the stop ignores the goal)."""
     n = max(1, sums.get("n", 0))
     out = {k: v / n for k, v in sums.items() if k not in COUNTS}
     out["accuracy"] = sums.get("correct", 0.0) / n
     out["stop_recall"] = sums.get("stop_hit", 0.0) / max(1.0, sums.get("stop_label", 0.0))
     out["false_stops"] = sums.get("stop_false", 0.0) / max(1.0, sums.get("episodes", 0.0))
+    if "swap_stop" in sums:
+        out["swap_stops"] = sums["swap_stop"] / max(1.0, sums.get("stop_label", 0.0))
     return out
 
 
@@ -233,7 +276,8 @@ def evaluate_loss(model, seqs: list[Sequence], config: TrainConfig) -> dict[str,
     gen = torch.Generator().manual_seed(config.seed + 17)
     with torch.no_grad():
         for k in range(0, len(seqs), config.batch):
-            for key, v in run_batch(model, seqs[k:k + config.batch], config.window, generator=gen).items():
+            for key, v in run_batch(model, seqs[k:k + config.batch], config.window, generator=gen,
+                                    swap_stats=True).items():
                 total[key] = total.get(key, 0.0) + v
     model.train()
     return _means(total)
@@ -291,7 +335,8 @@ def _load_trainer_state(path: Path, optimizer, scheduler) -> dict:
 class _Logs:
     """CSV + TensorBoard scalars (TensorBoard only when the package imports)."""
 
-    VALUES = ("total", "action", "visual", "map", "semantic", "accuracy", "stop_recall", "false_stops")
+    VALUES = ("total", "action", "visual", "map", "semantic", "accuracy", "stop_recall",
+              "false_stops", "goal_swap", "swap_stops")
     FIELDS = ("epoch", "opt_step", "split", *VALUES, "lr", "seconds")
 
     def __init__(self, out: Path):
@@ -388,6 +433,7 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     info_path = out / "train.json"
     if resume and info_path.exists():
         old = json.loads(info_path.read_text())
+        old.setdefault("train_config", {}).setdefault("goal_swap", 0.0)   # runs from before it
         for key in ("policy", "train_config", "model_config"):
             if old.get(key) != info[key]:
                 raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
@@ -430,7 +476,8 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
             gen = torch.Generator().manual_seed(tcfg.seed * 1000 + epoch + 1)
             epoch_sums: dict[str, float] = {}
             for group in length_batches(train_seqs, tcfg.batch, rng):
-                sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen)
+                sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen,
+                                 goal_swap=tcfg.goal_swap)
                 for k, v in sums.items():
                     epoch_sums[k] = epoch_sums.get(k, 0.0) + v
                 bar.update(len(windows(group, tcfg.window)))
@@ -453,7 +500,8 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
             tqdm.write(f"epoch {epoch}: train loss {train_means['total']:.4f} acc {train_means['accuracy']:.3f}"
                        + (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}"
                           f" stop recall {val_means['stop_recall']:.2f}"
-                          f" false stops/episode {val_means['false_stops']:.2f}" if val_means else ""))
+                          f" false stops/episode {val_means['false_stops']:.2f}"
+                          f" stops under a swapped goal {val_means['swap_stops']:.2f}" if val_means else ""))
     finally:
         bar.close()
         logs.close()
