@@ -267,6 +267,48 @@ def test_stop_statistics_count_the_argmax_stops(demo_dir, tmp_path):
     assert rows[0] + "\n" == old and len(rows[1].split(",")) == 11
 
 
+class _GoalStopModel(_FixedActionModel):
+    """Stops at every step when batch row b's goal is goals[b]; moves forward otherwise."""
+
+    def __init__(self, goals):
+        super().__init__(Action.STOP)
+        self.goals = list(goals)
+
+    def forward_window(self, batch, state, aux=True):
+        logits = torch.zeros(*batch["action"].shape, 6)
+        for b, g in enumerate(batch["objectgoal"].tolist()):
+            logits[b, :, Action.STOP if g == self.goals[b] else Action.MOVE_FORWARD] = 1.0
+        return {"logits": logits, "state": torch.zeros(1)}
+
+
+def test_goal_swap_counts_stops_that_ignore_the_goal(demo_dir):
+    """The swapped goal is another category absent from the stop frame; a stop that ignores
+    the goal is still a stop under it (swap_stops = stop_recall), a goal-conditioned one is
+    not; the swap loss is -log(1 - p(stop)) at the stop, weighted and normalised as L_AP."""
+    import math
+
+    from rimbench.training.trainer import _means, run_batch, swapped_goals, training_sequences
+
+    demos = DemoSet(demo_dir)
+    seqs = training_sequences(demos, demos.inflection_coefficient(), 6, with_map=False)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        for q, g in zip(seqs, swapped_goals(seqs, rng, seqs[0].presence.shape[1]).tolist()):
+            assert g != q.goal and q.presence[-1, g] < 0.5
+    blind = _means(run_batch(_FixedActionModel(Action.STOP), seqs, window=4, swap_stats=True))
+    assert blind["stop_recall"] == 1.0 and blind["swap_stops"] == 1.0
+    aware = _means(run_batch(_GoalStopModel([q.goal for q in seqs]), seqs, window=4,
+                             swap_stats=True))
+    assert aware["stop_recall"] == 1.0 and aware["swap_stops"] == 0.0
+    # one window holding every episode: the loss against hand-computed values
+    sums = run_batch(_FixedActionModel(Action.STOP), seqs, window=10_000, goal_swap=0.5)
+    p_stop = math.e / (math.e + 5)
+    want = np.mean([q.weight[-1] * -math.log(1 - p_stop) / q.weight.sum() for q in seqs])
+    assert sums["goal_swap"] / sums["n"] == pytest.approx(want, rel=1e-5)
+    assert sums["total"] / sums["n"] == pytest.approx(0.5 * want, rel=1e-5)
+    assert "goal_swap" not in run_batch(_FixedActionModel(Action.STOP), seqs, window=4)
+
+
 def test_train_configs():
     paper = get_train_config("paper")
     assert (paper.lr, paper.betas, paper.weight_decay, paper.warmup, paper.clip, paper.batch,
