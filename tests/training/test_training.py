@@ -429,25 +429,31 @@ def test_collision_rule_takes_the_next_best_from_the_same_logits(checkpoints):
     assert policy.step_index[0] == 2 and policy.prev_action[0] == Action.MOVE_FORWARD
 
 
-def test_withheld_stop_takes_the_next_best_action(checkpoints):
-    """own_stop=False (the evaluation's oracle stop): `stop` is never chosen, also not as the
-    next best after a collision; by default the same logits give `stop`."""
+def _fixed_logits_policy(checkpoint, logits, **kwargs):
+    """A gru policy whose model always returns `logits`, and one still observation."""
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
 
     context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    policy = make_policy("gru", context, checkpoint=str(checkpoint), **kwargs)
+    policy.reset(0, 3)
+    real_step = policy.model.step
+    policy.model.step = lambda obs_t, state: (torch.tensor([logits]), real_step(obs_t, state)[1])
     rng = np.random.default_rng(1)
     obs = {"rgb": rng.integers(0, 255, (1, 48, 64, 3), dtype=np.uint8),
            "depth": rng.uniform(0.5, 5, (1, 48, 64, 1)).astype(np.float32),
            "gps": np.zeros((1, 2), np.float32), "compass": np.zeros((1, 1), np.float32),
            "objectgoal": np.array([[3]])}
+    return policy, obs
+
+
+def test_withheld_stop_takes_the_next_best_action(checkpoints):
+    """own_stop=False (the evaluation's oracle stop): `stop` is never chosen, also not as the
+    next best after a collision; by default the same logits give `stop`."""
     chosen = {}
     for own_stop in (True, False):
-        policy = make_policy("gru", context, checkpoint=str(checkpoints["gru"]), own_stop=own_stop)
-        policy.reset(0, 3)
-        real_step = policy.model.step
-        policy.model.step = lambda obs_t, state, real=real_step: (
-            torch.tensor([[5.0, 4.0, 1.0, 3.0, 2.0, 0.0]]), real(obs_t, state)[1])
+        policy, obs = _fixed_logits_policy(checkpoints["gru"], [5.0, 4.0, 1.0, 3.0, 2.0, 0.0],
+                                           own_stop=own_stop)
         chosen[own_stop] = [int(policy.act(obs)[0]) for _ in range(3)]   # pose never changes
     assert chosen[True][0] == Action.STOP
     assert chosen[False] == [Action.MOVE_FORWARD, Action.TURN_RIGHT, Action.LOOK_UP]
@@ -456,26 +462,14 @@ def test_withheld_stop_takes_the_next_best_action(checkpoints):
 def test_stop_threshold_takes_the_argmax_stop_only_when_likely_enough(checkpoints):
     """stop_threshold=tau: an argmax stop below tau gives the next best action; at or above
     tau it stops; 0 is plain argmax; a threshold outside [0, 1) is refused."""
-    from rimbench.policies import make_policy
-    from rimbench.policies.base import PolicyContext
-
-    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
-    rng = np.random.default_rng(2)
-    obs = {"rgb": rng.integers(0, 255, (1, 48, 64, 3), dtype=np.uint8),
-           "depth": rng.uniform(0.5, 5, (1, 48, 64, 1)).astype(np.float32),
-           "gps": np.zeros((1, 2), np.float32), "compass": np.zeros((1, 1), np.float32),
-           "objectgoal": np.array([[3]])}
-    logits = torch.tensor([[1.0, 0.5, 0.9, 0.0, 0.0, 0.0]])   # p(stop) = 0.27, the argmax
-    p_stop = float(torch.softmax(logits, -1)[0, 0])
+    logits = [1.0, 0.5, 0.9, 0.0, 0.0, 0.0]   # stop is the argmax, at p = 0.28
+    p_stop = float(torch.softmax(torch.tensor(logits), -1)[0])
     for tau, want in ((0.0, Action.STOP), (p_stop - 1e-3, Action.STOP),
                       (p_stop + 1e-3, Action.TURN_LEFT), (0.5, Action.TURN_LEFT)):
-        policy = make_policy("gru", context, checkpoint=str(checkpoints["gru"]), stop_threshold=tau)
-        policy.reset(0, 3)
-        real_step = policy.model.step
-        policy.model.step = lambda obs_t, state, real=real_step: (logits, real(obs_t, state)[1])
+        policy, obs = _fixed_logits_policy(checkpoints["gru"], logits, stop_threshold=tau)
         assert policy.act(obs)[0] == want, tau
     with pytest.raises(RimbenchError, match="stop_threshold"):
-        make_policy("gru", context, checkpoint=str(checkpoints["gru"]), stop_threshold=1.0)
+        _fixed_logits_policy(checkpoints["gru"], logits, stop_threshold=1.0)
 
 
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
