@@ -419,6 +419,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--map-size", type=int, default=None, help="rim: h = w of the implicit map")
 @click.option("--no-map-positions", is_flag=True, help="rim: no cell positions in attention")
 @click.option("--no-agent-pose", is_flag=True, help="no gps/compass input")
+@click.option("--goal-film", is_flag=True,
+              help="beyond the paper: the goal scales and shifts the visual features (FiLM)")
 @click.option("--aux", default="all", show_default=True,
               help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
 @click.option("--goal-swap", type=float, default=0.0, show_default=True,
@@ -430,7 +432,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
               help="also write the best checkpoint here as an inference model in float16 (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, aux, goal_swap, seed, threads, export):
+                  no_agent_pose, goal_film, aux, goal_swap, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
     import shlex
     import sys
@@ -450,6 +452,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model["map_positions"] = False
     if no_agent_pose:
         model["agent_pose"] = False
+    if goal_film:
+        model["goal_film"] = True
     if goal_swap < 0:
         raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
     overrides = {"seed": seed, "goal_swap": goal_swap}

@@ -66,6 +66,7 @@ class ModelConfig:
     map_w: int = 3
     map_positions: bool = True     # ablation: positions of map cells in attention
     agent_pose: bool = True        # ablation: gps/compass in o_t and as o_t's position
+    goal_film: bool = False        # beyond the paper: the goal scales and shifts the visual slots
     rgb_dim: int = 2048            # frozen encoder feature sizes
     depth_dim: int = 2048
     num_categories: int = 21
@@ -142,6 +143,7 @@ def sinusoidal_embedding(step: torch.Tensor, dim: int) -> torch.Tensor:
 
 class ObservationEncoder(nn.Module):
     """o_t = [depth | rgb | gps | compass | goal | prev_action] (widths d/4, d/2, 4 x d/16).
+    With `goal_film` the [depth | rgb] slots are scaled and shifted per goal category.
 
     `forward` returns (token, pose): `pose` is the d-dim vector with only the gps and compass
     slots filled (zeros elsewhere, all zeros with agent_pose=False); it is the observation's
@@ -159,6 +161,11 @@ class ObservationEncoder(nn.Module):
         self.compass = nn.Linear(2, s)
         self.goal = nn.Embedding(c.num_categories, s)
         self.prev_action = nn.Embedding(c.num_actions + 1, s)
+        if c.goal_film:
+            # FiLM (Perez et al., 2018) on [depth | rgb]: a per-goal scale and shift, so that
+            # "is this the goal?" is one multiplication away; zero-initialised (starts as off)
+            self.film = nn.Embedding(c.num_categories, 2 * (c.depth_width + c.rgb_width))
+            nn.init.zeros_(self.film.weight)
         # slot offsets in the token
         self.visual_slice = slice(0, c.depth_width + c.rgb_width)                     # depth + rgb
         self.pose_slice = slice(c.depth_width + c.rgb_width, c.depth_width + c.rgb_width + 2 * s)
@@ -188,8 +195,11 @@ class ObservationEncoder(nn.Module):
             goal = goal.unsqueeze(-1)
         goal = goal.expand(*lead)
         pose = self.pose_embedding(obs["gps"], obs["compass"])
-        token = torch.cat([self.depth(depth), self.rgb(rgb), pose, self.goal(goal),
-                           self.prev_action(obs["prev_action"])], dim=-1)
+        visual = torch.cat([self.depth(depth), self.rgb(rgb)], dim=-1)
+        if self.config.goal_film:
+            scale, shift = self.film(goal).chunk(2, dim=-1)
+            visual = visual * (1 + scale) + shift
+        token = torch.cat([visual, pose, self.goal(goal), self.prev_action(obs["prev_action"])], dim=-1)
         return token, self.pose_token(obs["gps"], obs["compass"])
 
 

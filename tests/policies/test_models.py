@@ -282,6 +282,28 @@ def test_agent_pose_ablation_zeroes_pose_slots():
     assert torch.equal(token[..., model.encoder.pose_slice], torch.zeros_like(token[..., model.encoder.pose_slice]))
 
 
+def test_goal_film_makes_the_visual_slots_depend_on_the_goal():
+    """Without goal_film the [depth | rgb] slots ignore the goal; with it they are scaled and
+    shifted per goal, starting as the identity (zero-initialised)."""
+    batch = make_batch(TINY)
+    other = dict(batch, objectgoal=(batch["objectgoal"] + 1) % TINY.num_categories)
+    for film in (False, True):
+        torch.manual_seed(0)
+        enc = RIM(dataclasses.replace(TINY, goal_film=film)).eval().encoder
+        visual = enc.visual_slice
+        a, b = enc(batch)[0][..., visual], enc(other)[0][..., visual]
+        assert torch.equal(a, b)                      # no goal effect yet (FiLM starts at zero)
+        if film:
+            with torch.no_grad():
+                enc.film.weight.normal_()
+            a, b = enc(batch)[0][..., visual], enc(other)[0][..., visual]
+            assert not torch.allclose(a, b)
+            g = batch["objectgoal"]
+            scale, shift = enc.film(g).chunk(2, -1)
+            plain = torch.cat([enc.depth(batch["depth"]), enc.rgb(batch["rgb"])], -1)
+            torch.testing.assert_close(a, plain * (1 + scale[:, None]) + shift[:, None])
+
+
 # --------------------------------------------------------------------------- checkpoints
 
 @pytest.mark.parametrize("kind", KINDS)
