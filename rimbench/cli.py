@@ -396,7 +396,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
     torch.set_num_threads(threads)
     path = pretrain_small_encoder(out, benchmark=benchmark_name, houses=houses, frames=frames,
                                   epochs=epochs, batch=batch, lr=lr, seed=seed,
-                                  near_prob=near_prob, near_head=near_head, provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
+                                  near_prob=near_prob, near_head=near_head,
+                                  provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
     encoder = SmallCNNEncoder.load(path)
     val = encoder.provenance.get("val_metrics", {})
     ap = val.get("rgb_presence_map")

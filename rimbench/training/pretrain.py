@@ -76,8 +76,8 @@ class FrameSet:
         """Frames at `index` (a slice gives views, no copy)."""
         index = index if isinstance(index, slice) else np.asarray(index)
         return FrameSet(self.rgb[index], self.depth[index], self.presence[index],
-                        self.area[index], self.near[index], self.house[index], self.pose[index], self.categories,
-                        self.depth_range, self.camera, self.benchmark, dict(self.info))
+                        self.area[index], self.near[index], self.house[index], self.pose[index],
+                        self.categories, self.depth_range, self.camera, self.benchmark, dict(self.info))
 
 
 def presence_min_pixels(height: int, width: int) -> int:
@@ -178,18 +178,19 @@ def _face_objects(rng, nav, regions: _ViewRegions, positions: np.ndarray, yaws: 
         options = by_category[cats[rng.integers(len(cats))]]
         _, centre, cells = regions.instances[options[rng.integers(len(options))]]
         cell = cells[rng.integers(len(cells))]
-        xy = nav.grid.cell_to_world(cell) + rng.uniform(-0.45 * res, 0.45 * res, 2)   # stays inside the navigable cell
+        # jittered within the (navigable) cell
+        xy = nav.grid.cell_to_world(cell) + rng.uniform(-0.45 * res, 0.45 * res, 2)
         positions[i, :2] = xy
         yaws[i] = math.atan2(centre[1] - xy[1], centre[0] - xy[0]) + \
             rng.uniform(-NEAR_YAW_JITTER, NEAR_YAW_JITTER)
 
 
-def _in_regions(nav, regions: _ViewRegions, xy, num_categories: int) -> np.ndarray:
+def _in_regions(nav, regions: _ViewRegions, xy) -> np.ndarray:
     """(C,) bool: whether position xy lies in each category's view region."""
     r, c = (int(np.asarray(v).ravel()[0]) for v in nav.grid.world_to_cell(np.asarray(xy)[:2]))
-    rows, cols = regions.masks.shape[1:]
+    C, rows, cols = regions.masks.shape
     if not (0 <= r < rows and 0 <= c < cols):
-        return np.zeros(num_categories, dtype=bool)
+        return np.zeros(C, dtype=bool)
     return regions.masks[:, r, c].copy()
 
 
@@ -274,7 +275,7 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
                     seg = frame.segmentation
                     sem = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
                     presence[k], area[k] = semantic_targets(sem, C)
-                    near[k] = presence[k] & _in_regions(nav, regions, positions[i], C)
+                    near[k] = presence[k] & _in_regions(nav, regions, positions[i])
                     k += 1
                     bar.update(1)
             finally:
