@@ -195,7 +195,8 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
 
     With `goal_swap` > 0 or `swap_stats` the episodes also run a second time with another
     goal (`swapped_goals`), memory carried the same way: "swap_stop" counts the stop steps
-    where that pass still predicts stop (a stop that ignores the goal), and `goal_swap`
+    where that pass still predicts stop (a stop that ignores the goal), "swap_changed" the
+    steps where its argmax differs from the true goal's, and `goal_swap`
     weighs a loss -log(1 - p(stop)) there (the "goal_swap" sum), added to the total.
     """
     from rimbench.policies.models import STOP, detach_state
@@ -224,8 +225,10 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
             has = w.sum(1) > 0
             swap_loss = ((-(w * at_stop * not_stop)).sum(1)[has] / w.sum(1)[has]).mean() \
                 if bool(has.any()) else not_stop.sum() * 0.0
-            sums["swap_stop"] = sums.get("swap_stop", 0.0) + float(
-                ((out_swap["logits"].argmax(-1) == STOP) & at_stop).sum())
+            swap_pred = out_swap["logits"].argmax(-1)
+            sums["swap_stop"] = sums.get("swap_stop", 0.0) + float(((swap_pred == STOP) & at_stop).sum())
+            sums["swap_changed"] = sums.get("swap_changed", 0.0) + float(
+                ((swap_pred != out["logits"].argmax(-1)) & batch["mask"]).sum())
             if goal_swap > 0:
                 losses["goal_swap"] = swap_loss
                 losses["total"] = losses["total"] + goal_swap * swap_loss
@@ -250,7 +253,8 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
     return sums
 
 
-COUNTS = ("n", "correct", "episodes", "stop_label", "stop_hit", "stop_false", "swap_stop")
+COUNTS = ("n", "correct", "episodes", "stop_label", "stop_hit", "stop_false", "swap_stop",
+          "swap_changed")
 
 
 def _means(sums: dict[str, float]) -> dict[str, float]:
@@ -259,7 +263,8 @@ def _means(sums: dict[str, float]) -> dict[str, float]:
     steps, per episode). With teacher forcing every false stop would end a real episode
     early, so these say more about the learned stop than the accuracy does. With the
     swapped-goal pass, `swap_stops`: the stop steps still predicted stop under another goal
-    (as high as `stop_recall` when the stop ignores the goal)."""
+    (as high as `stop_recall` when the stop ignores the goal), and `swap_changed`: the steps
+    whose argmax action changes under it (0 for a goal-blind policy)."""
     n = max(1, sums.get("n", 0))
     out = {k: v / n for k, v in sums.items() if k not in COUNTS}
     out["accuracy"] = sums.get("correct", 0.0) / n
@@ -267,6 +272,7 @@ def _means(sums: dict[str, float]) -> dict[str, float]:
     out["false_stops"] = sums.get("stop_false", 0.0) / max(1.0, sums.get("episodes", 0.0))
     if "swap_stop" in sums:
         out["swap_stops"] = sums["swap_stop"] / max(1.0, sums.get("stop_label", 0.0))
+        out["swap_changed"] = sums["swap_changed"] / n
     return out
 
 
@@ -336,7 +342,7 @@ class _Logs:
     """CSV + TensorBoard scalars (TensorBoard only when the package imports)."""
 
     VALUES = ("total", "action", "visual", "map", "semantic", "accuracy", "stop_recall",
-              "false_stops", "goal_swap", "swap_stops")
+              "false_stops", "goal_swap", "swap_stops", "swap_changed")
     FIELDS = ("epoch", "opt_step", "split", *VALUES, "lr", "seconds")
 
     def __init__(self, out: Path):

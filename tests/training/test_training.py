@@ -297,9 +297,11 @@ def test_goal_swap_counts_stops_that_ignore_the_goal(demo_dir):
             assert g != q.goal and q.presence[-1, g] < 0.5
     blind = _means(run_batch(_FixedActionModel(Action.STOP), seqs, window=4, swap_stats=True))
     assert blind["stop_recall"] == 1.0 and blind["swap_stops"] == 1.0
+    assert blind["swap_changed"] == 0.0
     aware = _means(run_batch(_GoalStopModel([q.goal for q in seqs]), seqs, window=4,
                              swap_stats=True))
     assert aware["stop_recall"] == 1.0 and aware["swap_stops"] == 0.0
+    assert aware["swap_changed"] == 1.0              # it moves instead, at every step
     # one window holding every episode: the loss against hand-computed values
     sums = run_batch(_FixedActionModel(Action.STOP), seqs, window=10_000, goal_swap=0.5)
     p_stop = math.e / (math.e + 5)
