@@ -297,17 +297,22 @@ def inflection_coefficient(sequences: Iterable[Sequence[int]]) -> float:
     return total / infl
 
 
-def action_loss(logits: torch.Tensor, actions: torch.Tensor, weight: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
-    """L_AP: per episode sum(w * CE) / sum(w) over valid steps, averaged over episodes."""
-    ce = F.cross_entropy(logits.flatten(0, 1), actions.flatten(), reduction="none").view_as(weight)
+def episode_weighted_mean(per_step: torch.Tensor, weight: torch.Tensor,
+                          mask: torch.Tensor) -> torch.Tensor:
+    """Per episode sum(w * x) / sum(w) over valid steps (B, T), averaged over episodes."""
     w = weight * mask.to(weight.dtype)
     per_ep_w = w.sum(dim=1)
     has = per_ep_w > 0
     if not bool(has.any()):
-        return logits.sum() * 0.0
-    per_ep = (w * ce).sum(dim=1)[has] / per_ep_w[has]
-    return per_ep.mean()
+        return per_step.sum() * 0.0
+    return ((w * per_step).sum(dim=1)[has] / per_ep_w[has]).mean()
+
+
+def action_loss(logits: torch.Tensor, actions: torch.Tensor, weight: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
+    """L_AP: per episode sum(w * CE) / sum(w) over valid steps, averaged over episodes."""
+    ce = F.cross_entropy(logits.flatten(0, 1), actions.flatten(), reduction="none").view_as(weight)
+    return episode_weighted_mean(ce, weight, mask)
 
 
 def action_accuracy(logits: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor) -> float:

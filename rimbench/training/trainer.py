@@ -184,51 +184,58 @@ def swapped_goals(group: list[Sequence], rng: np.random.Generator, num_categorie
     return torch.tensor(goals, dtype=torch.long)
 
 
+def _swap_pass(model, batch: dict, out: dict, other: torch.Tensor, state):
+    """The window again with the swapped goals `other`: (loss, stop steps still predicted
+    stop, steps whose argmax changed, the carried state). The loss is -log(1 - p(stop)) at
+    the demos' stop steps, weighted and normalised as L_AP, so that at goal_swap = 1 the
+    swapped stop counts as much as the real one."""
+    from rimbench.policies.models import STOP, detach_state, episode_weighted_mean
+
+    out_swap = model.forward_window(dict(batch, objectgoal=other), state, aux=False)
+    at_stop = (batch["action"] == STOP) & batch["mask"]
+    logp = torch.log_softmax(out_swap["logits"], -1)
+    # log(1 - p(stop)) = log of the other actions' summed probabilities
+    not_stop = torch.logsumexp(torch.cat([logp[..., :STOP], logp[..., STOP + 1:]], -1), -1)
+    loss = episode_weighted_mean(-not_stop * at_stop, batch["weight"], batch["mask"])
+    pred = out_swap["logits"].argmax(-1)
+    still_stop = float(((pred == STOP) & at_stop).sum())
+    changed = float(((pred != out["logits"].argmax(-1)) & batch["mask"]).sum())
+    return loss, still_stop, changed, detach_state(out_swap["state"])
+
+
 def run_batch(model, group: list[Sequence], window: int, optimizer=None, scheduler=None,
               clip: float = 5.0, generator: torch.Generator | None = None,
-              goal_swap: float = 0.0, swap_stats: bool = False) -> dict[str, float]:
+              goal_swap: float = 0.0, swap_rng: np.random.Generator | None = None) -> dict[str, float]:
     """One batch of episodes through all its TBPTT windows; optimises when given an optimizer.
 
     Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"} and the
     counts behind the stop statistics of `_means`: "episodes", "stop_label" (steps labelled
     stop), "stop_hit" (of those, predicted stop) and "stop_false" (stop predicted elsewhere).
 
-    With `goal_swap` > 0 or `swap_stats` the episodes also run a second time with another
-    goal (`swapped_goals`), memory carried the same way: "swap_stop" counts the stop steps
-    where that pass still predicts stop (a stop that ignores the goal), "swap_changed" the
-    steps where its argmax differs from the true goal's, and `goal_swap`
-    weighs a loss -log(1 - p(stop)) there (the "goal_swap" sum), added to the total.
+    With `swap_rng` the episodes also run a second time with another goal (`swapped_goals`,
+    drawn from swap_rng, so `generator`'s draws stay as without it), memory carried the same
+    way: "swap_stop" counts the stop steps where that pass still predicts stop (a stop that
+    ignores the goal), "swap_changed" the steps where its argmax differs from the true
+    goal's, and `goal_swap` > 0 weighs its loss (the "goal_swap" sum) into the total.
     """
     from rimbench.policies.models import STOP, detach_state
 
+    if goal_swap > 0 and swap_rng is None:
+        raise RimbenchError("run_batch: goal_swap needs swap_rng to draw the swapped goals")
     sums: dict[str, float] = {"episodes": float(len(group))}
     state = swap_state = None
-    swap = goal_swap > 0 or swap_stats
-    if swap:
-        seed = int(torch.randint(0, 2**31 - 1, (1,), generator=generator)) if generator is not None else 0
-        other = swapped_goals(group, np.random.default_rng(seed), group[0].presence.shape[1])
+    if swap_rng is not None:
+        other = swapped_goals(group, swap_rng, group[0].presence.shape[1])
+        sums["swap_stop"] = sums["swap_changed"] = 0.0
     for start in windows(group, window):
         batch = make_batch(group, start, window)
         kwargs = {"generator": generator} if model.kind == "rim" else {}
         out = model.forward_window(batch, state, aux=True, **kwargs)
         losses = model.loss(batch, out)
-        if swap:
-            swapped = dict(batch, objectgoal=other)
-            out_swap = model.forward_window(swapped, swap_state, aux=False)
-            swap_state = detach_state(out_swap["state"])
-            at_stop = (batch["action"] == STOP) & batch["mask"]
-            logp = torch.log_softmax(out_swap["logits"], -1)
-            # -log(1 - p(stop)) = -log(sum of the other actions' probabilities), weighted and
-            # normalised as L_AP, so at goal_swap = 1 the swapped stop counts as much as the real one
-            not_stop = torch.logsumexp(torch.cat([logp[..., :STOP], logp[..., STOP + 1:]], -1), -1)
-            w = batch["weight"] * batch["mask"].to(batch["weight"].dtype)
-            has = w.sum(1) > 0
-            swap_loss = ((-(w * at_stop * not_stop)).sum(1)[has] / w.sum(1)[has]).mean() \
-                if bool(has.any()) else not_stop.sum() * 0.0
-            swap_pred = out_swap["logits"].argmax(-1)
-            sums["swap_stop"] = sums.get("swap_stop", 0.0) + float(((swap_pred == STOP) & at_stop).sum())
-            sums["swap_changed"] = sums.get("swap_changed", 0.0) + float(
-                ((swap_pred != out["logits"].argmax(-1)) & batch["mask"]).sum())
+        if swap_rng is not None:
+            swap_loss, still_stop, changed, swap_state = _swap_pass(model, batch, out, other, swap_state)
+            sums["swap_stop"] += still_stop
+            sums["swap_changed"] += changed
             if goal_swap > 0:
                 losses["goal_swap"] = swap_loss
                 losses["total"] = losses["total"] + goal_swap * swap_loss
@@ -280,10 +287,11 @@ def evaluate_loss(model, seqs: list[Sequence], config: TrainConfig) -> dict[str,
     model.eval()
     total: dict[str, float] = {}
     gen = torch.Generator().manual_seed(config.seed + 17)
+    swap_rng = np.random.default_rng([config.seed, 23])
     with torch.no_grad():
         for k in range(0, len(seqs), config.batch):
             for key, v in run_batch(model, seqs[k:k + config.batch], config.window, generator=gen,
-                                    swap_stats=True).items():
+                                    swap_rng=swap_rng).items():
                 total[key] = total.get(key, 0.0) + v
     model.train()
     return _means(total)
@@ -480,10 +488,11 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
             rng = np.random.default_rng([tcfg.seed, epoch])
             torch.manual_seed(tcfg.seed * 1000 + epoch)
             gen = torch.Generator().manual_seed(tcfg.seed * 1000 + epoch + 1)
+            swap_rng = np.random.default_rng([tcfg.seed, epoch, 23]) if tcfg.goal_swap > 0 else None
             epoch_sums: dict[str, float] = {}
             for group in length_batches(train_seqs, tcfg.batch, rng):
                 sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen,
-                                 goal_swap=tcfg.goal_swap)
+                                 goal_swap=tcfg.goal_swap, swap_rng=swap_rng)
                 for k, v in sums.items():
                     epoch_sums[k] = epoch_sums.get(k, 0.0) + v
                 bar.update(len(windows(group, tcfg.window)))

@@ -295,15 +295,16 @@ def test_goal_swap_counts_stops_that_ignore_the_goal(demo_dir):
     for _ in range(20):
         for q, g in zip(seqs, swapped_goals(seqs, rng, seqs[0].presence.shape[1]).tolist()):
             assert g != q.goal and q.presence[-1, g] < 0.5
-    blind = _means(run_batch(_FixedActionModel(Action.STOP), seqs, window=4, swap_stats=True))
+    blind = _means(run_batch(_FixedActionModel(Action.STOP), seqs, window=4, swap_rng=rng))
     assert blind["stop_recall"] == 1.0 and blind["swap_stops"] == 1.0
     assert blind["swap_changed"] == 0.0
     aware = _means(run_batch(_GoalStopModel([q.goal for q in seqs]), seqs, window=4,
-                             swap_stats=True))
+                             swap_rng=rng))
     assert aware["stop_recall"] == 1.0 and aware["swap_stops"] == 0.0
     assert aware["swap_changed"] == 1.0              # it moves instead, at every step
     # one window holding every episode: the loss against hand-computed values
-    sums = run_batch(_FixedActionModel(Action.STOP), seqs, window=10_000, goal_swap=0.5)
+    sums = run_batch(_FixedActionModel(Action.STOP), seqs, window=10_000, goal_swap=0.5,
+                     swap_rng=rng)
     p_stop = math.e / (math.e + 5)
     want = np.mean([q.weight[-1] * -math.log(1 - p_stop) / q.weight.sum() for q in seqs])
     assert sums["goal_swap"] / sums["n"] == pytest.approx(want, rel=1e-5)
