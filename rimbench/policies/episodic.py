@@ -71,5 +71,8 @@ class EpisodicTransformer(PolicyNet):
         allow = causal.unsqueeze(0) & valid.unsqueeze(1)                 # (B, n, n)
         allow = allow | torch.eye(n, dtype=torch.bool, device=device)   # a token always sees itself
         y = self.transformer(x, p, allow)
-        return {"logits": self.action_head(y[:, start:]), "state": (x, p, valid)}
+        out = {"logits": self.action_head(y[:, start:]), "state": (x, p, valid)}
+        if aux:
+            out.update(self.encoder.detection_outputs(batch))
+        return out
 

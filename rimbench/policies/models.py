@@ -10,6 +10,9 @@ Everything follows section 2 of the reference card; the models scale only throug
   Embedding(num_actions + 1) (d/16; id num_actions = "none" at step 0). For d = 512 this is
   the paper's 128/256/32/32/32/32 split; other d keep the same fractions (d must be a
   multiple of 16). With agent_pose=False the gps/compass slots are zeros.
+- `GoalDetector` (goal_detector, beyond the paper): per-category presence and pixel fraction
+  from the frozen features, supervised by the demos' semantic targets; the goal category's
+  two scores are added to the goal slot.
 - `sinusoidal_embedding`: the step-index embedding added to o_t in the transformer models.
 - `PositionalEncoderLayer` / `PositionalEncoder`: a post-LN transformer encoder layer (GELU,
   dropout) in which a position vector is added to the queries and keys, not the values, in
@@ -67,6 +70,7 @@ class ModelConfig:
     map_positions: bool = True     # ablation: positions of map cells in attention
     agent_pose: bool = True        # ablation: gps/compass in o_t and as o_t's position
     goal_film: bool = False        # beyond the paper: the goal scales and shifts the visual slots
+    goal_detector: bool = False    # beyond the paper: the goal's detected presence/area in o_t
     rgb_dim: int = 2048            # frozen encoder feature sizes
     depth_dim: int = 2048
     num_categories: int = 21
@@ -141,9 +145,41 @@ def sinusoidal_embedding(step: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
+class GoalDetector(nn.Module):
+    """Per-category presence logits and pixel fraction of the current frame, from the frozen
+    RGB + depth features (an MLP; the demos' presence bits and areas are its targets).
+
+    Why: the behaviour-cloned models barely use the goal (README, "Does the policy use the
+    goal?"): "is the goal in view, and how large" needs a product of goal and features that a
+    few thousand stop steps do not teach. This head learns it from every demo step.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        c = config
+        self.categories = c.num_categories
+        self.net = nn.Sequential(nn.Linear(c.rgb_dim + c.depth_dim, 2 * c.d_model), nn.ReLU(),
+                                 nn.Linear(2 * c.d_model, 2 * c.num_categories))
+
+    def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        presence, area = self.net(torch.cat([rgb, depth], dim=-1)).split(self.categories, dim=-1)
+        return presence, torch.sigmoid(area)
+
+    @staticmethod
+    def goal_scores(presence: torch.Tensor, area: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(…, C) twice and goal (…) -> (…, 2): [P(goal in view), sqrt(goal's pixel fraction)]
+        (the root spreads the small areas of far objects)."""
+        g = goal.unsqueeze(-1)
+        p = torch.sigmoid(presence.gather(-1, g))
+        a = area.gather(-1, g).clamp_min(0.0).sqrt()
+        return torch.cat([p, a], dim=-1)
+
+
 class ObservationEncoder(nn.Module):
     """o_t = [depth | rgb | gps | compass | goal | prev_action] (widths d/4, d/2, 4 x d/16).
-    With `goal_film` the [depth | rgb] slots are scaled and shifted per goal category.
+    With `goal_film` the [depth | rgb] slots are scaled and shifted per goal category; with
+    `goal_detector` the goal slot also carries the goal's detected presence and area (the
+    detector's outputs are detached: only its own loss trains it, so it stays a detector).
 
     `forward` returns (token, pose): `pose` is the d-dim vector with only the gps and compass
     slots filled (zeros elsewhere, all zeros with agent_pose=False); it is the observation's
@@ -166,6 +202,8 @@ class ObservationEncoder(nn.Module):
             # "is this the goal?" is one multiplication away; zero-initialised (starts as off)
             self.film = nn.Embedding(c.num_categories, 2 * (c.depth_width + c.rgb_width))
             nn.init.zeros_(self.film.weight)
+        self.detector = GoalDetector(c) if c.goal_detector else None
+        self.detection = nn.Linear(2, s) if c.goal_detector else None
         # slot offsets in the token
         self.visual_slice = slice(0, c.depth_width + c.rgb_width)                     # depth + rgb
         self.pose_slice = slice(c.depth_width + c.rgb_width, c.depth_width + c.rgb_width + 2 * s)
@@ -199,8 +237,20 @@ class ObservationEncoder(nn.Module):
         if self.config.goal_film:
             scale, shift = self.film(goal).chunk(2, dim=-1)
             visual = visual * (1 + scale) + shift
-        token = torch.cat([visual, pose, self.goal(goal), self.prev_action(obs["prev_action"])], dim=-1)
+        goal_slot = self.goal(goal)
+        if self.detector is not None:
+            presence, area = self.detector(rgb, depth)
+            scores = GoalDetector.goal_scores(presence.detach(), area.detach(), goal)
+            goal_slot = goal_slot + self.detection(scores)
+        token = torch.cat([visual, pose, goal_slot, self.prev_action(obs["prev_action"])], dim=-1)
         return token, self.pose_token(obs["gps"], obs["compass"])
+
+    def detection_outputs(self, obs: dict) -> dict:
+        """{"det_presence", "det_area"} (…, C) for the detector's loss; {} without one."""
+        if self.detector is None:
+            return {}
+        presence, area = self.detector(obs["rgb"], obs["depth"])
+        return {"det_presence": presence, "det_area": area}
 
 
 # ----------------------------------------------------------------------------- transformer
@@ -385,11 +435,12 @@ def semantic_loss(presence_logits, area, presence_target, area_target, mask) -> 
 
 
 def combine_losses(config: ModelConfig, batch: dict, outputs: dict) -> dict[str, torch.Tensor]:
-    """{"total", "action", "visual", "map", "semantic"}: L = L_AP + aux_weight * (enabled aux)."""
+    """{"total", "action", "visual", "map", "semantic", "detector"}:
+    L = L_AP + aux_weight * (enabled aux) + the goal detector's loss (its own parameters only)."""
     mask = batch["mask"].bool()
     l_ap = action_loss(outputs["logits"], batch["action"], batch["weight"], mask)
     zero = l_ap.new_zeros(())
-    losses = {"action": l_ap, "visual": zero, "map": zero, "semantic": zero}
+    losses = {"action": l_ap, "visual": zero, "map": zero, "semantic": zero, "detector": zero}
     if "vp_pred" in outputs:
         losses["visual"] = visual_prediction_loss(outputs["vp_pred"], batch["rgb"], outputs["vp_target"],
                                                   mask, config.vp_temperature)
@@ -398,7 +449,11 @@ def combine_losses(config: ModelConfig, batch: dict, outputs: dict) -> dict[str,
     if "sem_presence" in outputs and "sem_presence" in batch and "sem_area" in batch:
         losses["semantic"] = semantic_loss(outputs["sem_presence"], outputs["sem_area"],
                                            batch["sem_presence"], batch["sem_area"], mask)
-    losses["total"] = l_ap + config.aux_weight * (losses["visual"] + losses["map"] + losses["semantic"])
+    if "det_presence" in outputs and "sem_presence" in batch and "sem_area" in batch:
+        losses["detector"] = semantic_loss(outputs["det_presence"], outputs["det_area"],
+                                           batch["sem_presence"], batch["sem_area"], mask)
+    losses["total"] = (l_ap + config.aux_weight * (losses["visual"] + losses["map"] + losses["semantic"])
+                       + losses["detector"])
     return losses
 
 

@@ -1,7 +1,8 @@
 """The recurrent-state baseline (reference card section 2): memory is a 2-layer GRU state.
 
 o_t (the shared observation token, no step embedding) -> GRU(d, d, 2 layers) -> Linear(d, A).
-State (2, B, d). Trained with L_AP only (the auxiliary terms of `loss` are zero).
+State (2, B, d). Trained with L_AP only (the auxiliary terms of `loss` are zero; with
+`goal_detector` its detector's own loss is added).
 Padded steps (mask False) leave the state unchanged.
 """
 
@@ -51,5 +52,8 @@ class GRUPolicyNet(PolicyNet):
                 h = torch.where(mask[:, i][None, :, None], hn, h)
                 ys.append(yi)
             y = torch.cat(ys, 1)
-        return {"logits": self.action_head(y), "state": h}
+        out = {"logits": self.action_head(y), "state": h}
+        if aux:
+            out.update(self.encoder.detection_outputs(batch))
+        return out
 

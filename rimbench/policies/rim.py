@@ -150,5 +150,6 @@ class RIM(PolicyNet):
                 out["map_logits"] = self.map_head(torch.stack(maps, 1))     # (B, T, 2, M, M)
             if self.sem_head is not None:
                 out["sem_presence"], out["sem_area"] = self.sem_head(token[..., self.encoder.visual_slice])
+            out.update(self.encoder.detection_outputs(batch))
         return out
 

@@ -350,7 +350,7 @@ class _Logs:
     """CSV + TensorBoard scalars (TensorBoard only when the package imports)."""
 
     VALUES = ("total", "action", "visual", "map", "semantic", "accuracy", "stop_recall",
-              "false_stops", "goal_swap", "swap_stops", "swap_changed")
+              "false_stops", "goal_swap", "swap_stops", "swap_changed", "detector")
     FIELDS = ("epoch", "opt_step", "split", *VALUES, "lr", "seconds")
 
     def __init__(self, out: Path):

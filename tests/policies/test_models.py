@@ -168,7 +168,7 @@ def test_loss_terms_and_weighting():
     batch = make_batch(TINY)
     out = model.forward_window(batch)
     losses = model.loss(batch, out)
-    assert set(losses) == {"total", "action", "visual", "map", "semantic"}
+    assert set(losses) == {"total", "action", "visual", "map", "semantic", "detector"}
     for k in ("visual", "map", "semantic"):
         assert float(losses[k].detach()) > 0
     expect = losses["action"] + TINY.aux_weight * (losses["visual"] + losses["map"] + losses["semantic"])
@@ -302,6 +302,52 @@ def test_goal_film_makes_the_visual_slots_depend_on_the_goal():
             scale, shift = enc.film(g).chunk(2, -1)
             plain = torch.cat([enc.depth(batch["depth"]), enc.rgb(batch["rgb"])], -1)
             torch.testing.assert_close(a, plain * (1 + scale[:, None]) + shift[:, None])
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_goal_detector_feeds_only_the_goal_category_into_the_goal_slot(kind):
+    """With goal_detector the goal slot moves with the detector's scores for the goal
+    category and for no other category, and the other slots do not move at all."""
+    batch = make_batch(TINY)
+    torch.manual_seed(0)
+    model = make_model(kind, dataclasses.replace(TINY, goal_detector=True)).eval()
+    enc = model.encoder
+    goal_slot = slice(enc.pose_slice.stop, enc.pose_slice.stop + TINY.small_width)
+    base = enc(batch)[0]
+    last = enc.detector.net[-1]
+    C, g = TINY.num_categories, int(batch["objectgoal"][0])
+    for category, moves in ((g, True), ((g + 1) % C, False)):
+        with torch.no_grad():
+            saved = last.bias.clone()
+            last.bias[category] += 5.0           # presence logit of one category
+            last.bias[C + category] += 5.0       # and its area
+            token = enc(batch)[0]
+            last.bias.copy_(saved)
+        others = torch.ones(TINY.d_model, dtype=torch.bool)
+        others[goal_slot] = False
+        assert torch.equal(token[0][..., others], base[0][..., others])
+        assert torch.equal(token[0][..., goal_slot], base[0][..., goal_slot]) != moves
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_goal_detector_is_trained_by_its_own_loss_only(kind):
+    """The detector's loss is the demos' semantic targets on its outputs; the action loss
+    sends no gradient into it (its scores enter o_t detached)."""
+    batch = make_batch(TINY)
+    torch.manual_seed(0)
+    model = make_model(kind, dataclasses.replace(TINY, goal_detector=True)).train()
+    out = model.forward_window(batch)
+    losses = model.loss(batch, out)
+    assert losses["detector"] > 0
+    det = list(model.encoder.detector.parameters())
+    losses["action"].backward(retain_graph=True)
+    assert all(p.grad is None or not p.grad.any() for p in det)
+    losses["detector"].backward()
+    assert all(p.grad is not None and p.grad.any() for p in det)
+    # without the switch there is no detector and no detector loss
+    plain = make_model(kind, TINY).train()
+    assert plain.encoder.detector is None
+    assert plain.loss(batch, plain.forward_window(batch))["detector"] == 0
 
 
 # --------------------------------------------------------------------------- checkpoints
