@@ -251,12 +251,15 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
 @click.option("--stop-threshold", type=float, default=None,
               help="rim/gru/episodic: take the argmax stop only when its probability is at "
                    "least this (default 0: plain argmax)")
+@click.option("--stop-gate", type=float, default=None,
+              help="rim/gru/episodic trained with --goal-detector: take the argmax stop only "
+                   "while the detector gives P(goal in view) at least this (default 0: off)")
 @click.option("--oracle-stop", is_flag=True,
               help="diagnostic: withhold the policy's own stop and stop for it the first step "
                    "within the success region (rim, gru, episodic, random)")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, lidar_guard, stop_threshold, oracle_stop, **camera):
+        video, checkpoint, lidar_guard, stop_threshold, stop_gate, oracle_stop, **camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -274,7 +277,8 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                        plots=plots, video=video, oracle_stop=oracle_stop,
                        policy_kwargs={k: v for k, v in (("checkpoint", checkpoint),
                                                         ("lidar_guard", lidar_guard),
-                                                        ("stop_threshold", stop_threshold))
+                                                        ("stop_threshold", stop_threshold),
+                                                        ("stop_gate", stop_gate))
                                      if v is not None} or None)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "

@@ -27,6 +27,12 @@ alone gets.
 when its softmax probability is at least tau, else the next best action. With six actions an
 argmax stop can win on a fifth of the mass when the moves split the rest (an unfamiliar
 state); tau = 0.5 asks that stopping be likelier than all moves together.
+
+`stop_gate=g` (default 0: off; beyond the paper) takes the argmax `stop` only while the
+model's goal detector (a checkpoint trained with `--goal-detector`) gives P(goal category in
+view) >= g for the current frame, else the next best action. The expert stops facing the
+goal (94% of its stops see it), and the goal-blind models stop in front of any object; the
+gate asks the stop to agree with the detector, a rule like the lidar guard.
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ class LearnedPolicy(Policy):
 
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True,
-                 stop_threshold: float = 0.0):
+                 stop_threshold: float = 0.0, stop_gate: float = 0.0):
         import torch
 
         from rimbench.policies.encoders import load_encoder
@@ -94,6 +100,13 @@ class LearnedPolicy(Policy):
         if not 0.0 <= float(stop_threshold) < 1.0:
             raise RimbenchError(f"stop_threshold={stop_threshold}: a probability in [0, 1)")
         self.stop_threshold = float(stop_threshold)
+        if not 0.0 <= float(stop_gate) < 1.0:
+            raise RimbenchError(f"stop_gate={stop_gate}: a probability in [0, 1)")
+        if stop_gate > 0 and self.model.encoder.detector is None:
+            raise RimbenchError(f"stop_gate={stop_gate}: checkpoint {path} has no goal detector "
+                                f"(train it with --goal-detector)")
+        self.stop_gate = float(stop_gate)
+        self.goal_seen = [True] * self.num_envs     # the gate's verdict on each slot's last frame
         if lidar_guard < 0:
             raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
         self.guard = None
@@ -112,6 +125,7 @@ class LearnedPolicy(Policy):
             self.prev_action = np.append(self.prev_action, self.model.config.num_actions)
             self.last_pose.append(None)
             self.last_logits.append(None)
+            self.goal_seen.append(True)
             if self.guard is not None:
                 self.guard.turn.append(None)
         self.state = _concat_state(self.model, self.state, batch)
@@ -128,6 +142,7 @@ class LearnedPolicy(Policy):
         self.prev_action[index] = self.model.config.num_actions
         self.last_pose[index] = None
         self.last_logits[index] = None
+        self.goal_seen[index] = True
 
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         import torch
@@ -147,7 +162,7 @@ class LearnedPolicy(Policy):
                 moved = CollisionMask.pose_changed(self.last_pose[i], pose)
                 if self.mask.record(i, moved):     # collision: next best from the same logits
                     actions[i] = self.mask.choose(i, self.last_logits[i],
-                                                  self._withheld(self.last_logits[i]))
+                                                  self._withheld(self.last_logits[i], self.goal_seen[i]))
                     continue
             self.last_pose[i] = pose
             run.append(i)
@@ -164,10 +179,12 @@ class LearnedPolicy(Policy):
             sub = _select_state(self.state, idx, dim)
             with torch.no_grad():
                 logits, new = self.model.step(obs_t, sub)
+                seen = self._goal_in_view(obs_t)
             self.state = _assign_state(self.state, idx, new, dim)
             for k, i in enumerate(run):
                 self.last_logits[i] = logits[k].clone()
-                withheld = self._withheld(logits[k])
+                self.goal_seen[i] = bool(seen[k])
+                withheld = self._withheld(logits[k], self.goal_seen[i])
                 actions[i] = self.mask.choose(i, logits[k], withheld)
                 if self.guard is not None:
                     actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
@@ -176,15 +193,29 @@ class LearnedPolicy(Policy):
                 self.step_index[i] += 1
         return actions
 
-    def _withheld(self, logits) -> frozenset[int]:
-        """The actions not to take from these logits: the withheld stop (own_stop=False), or
-        a stop below the stop threshold."""
+    def _goal_in_view(self, obs_t: dict) -> np.ndarray:
+        """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
+        import torch
+
+        if self.stop_gate <= 0:
+            return np.ones(len(obs_t["rgb"]), bool)
+        from rimbench.policies.models import GoalDetector
+
+        presence, area = self.model.encoder.detector(obs_t["rgb"], obs_t["depth"])
+        p = GoalDetector.goal_scores(presence, area, obs_t["objectgoal"])[:, 0]
+        return (p >= self.stop_gate).numpy()
+
+    def _withheld(self, logits, goal_seen: bool = True) -> frozenset[int]:
+        """The actions not to take from these logits: the withheld stop (own_stop=False), a
+        stop below the stop threshold, or a stop the gate refuses (goal not detected)."""
         import torch
 
         stop = int(Action.STOP)
-        if self.stop_threshold <= 0 or stop in self.withheld:
+        if stop in self.withheld:
             return self.withheld
-        if float(torch.softmax(logits.float(), -1)[stop]) < self.stop_threshold:
+        if not goal_seen:
+            return self.withheld | {stop}
+        if self.stop_threshold > 0 and float(torch.softmax(logits.float(), -1)[stop]) < self.stop_threshold:
             return self.withheld | {stop}
         return self.withheld
 

@@ -475,6 +475,38 @@ def test_stop_threshold_takes_the_argmax_stop_only_when_likely_enough(checkpoint
         _fixed_logits_policy(checkpoints["gru"], logits, stop_threshold=1.0)
 
 
+def test_stop_gate_stops_only_when_the_detector_sees_the_goal(checkpoints, tmp_path):
+    """stop_gate=g: with the same stop-argmax logits, the policy stops when its goal
+    detector says the goal (category 3 here) is in view and takes the next best action when
+    it says it is not; a checkpoint without a detector is refused."""
+    import dataclasses
+
+    from rimbench.policies.models import load_checkpoint, make_model, save_checkpoint
+
+    plain = load_checkpoint(checkpoints["gru"])
+    config = dataclasses.replace(plain.config, goal_detector=True)
+    model = make_model("gru", config)
+    model.load_state_dict(plain.state_dict(), strict=False)   # the detector stays new
+    C = config.num_categories
+    logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
+    for goal_logit, want in ((12.0, Action.STOP), (-12.0, Action.MOVE_FORWARD)):
+        with torch.no_grad():
+            last = model.encoder.detector.net[-1]
+            last.weight.zero_()
+            last.bias[:C] = -goal_logit          # every other category: the opposite
+            last.bias[3] = goal_logit
+        path = save_checkpoint(tmp_path / f"gru-det{goal_logit:+.0f}.safetensors", model, config,
+                               plain.checkpoint_extra)
+        policy, obs = _fixed_logits_policy(path, logits, stop_gate=0.5)
+        assert policy.act(obs)[0] == want, goal_logit
+        ungated, obs = _fixed_logits_policy(path, logits)
+        assert ungated.act(obs)[0] == Action.STOP
+    with pytest.raises(RimbenchError, match="no goal detector"):
+        _fixed_logits_policy(checkpoints["gru"], logits, stop_gate=0.5)
+    with pytest.raises(RimbenchError, match="stop_gate"):
+        _fixed_logits_policy(path, logits, stop_gate=1.0)
+
+
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
