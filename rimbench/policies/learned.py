@@ -195,8 +195,6 @@ class LearnedPolicy(Policy):
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:
         """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
-        import torch
-
         if self.stop_gate <= 0:
             return np.ones(len(obs_t["rgb"]), bool)
         from rimbench.policies.models import GoalDetector

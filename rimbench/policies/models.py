@@ -149,9 +149,9 @@ class GoalDetector(nn.Module):
     """Per-category presence logits and pixel fraction of the current frame, from the frozen
     RGB + depth features (an MLP; the demos' presence bits and areas are its targets).
 
-    Why: the behaviour-cloned models barely use the goal (README, "Does the policy use the
-    goal?"): "is the goal in view, and how large" needs a product of goal and features that a
-    few thousand stop steps do not teach. This head learns it from every demo step.
+    Why: the behaviour-cloned models barely use the goal (README, "The stop ignores the
+    goal"): "is the goal in view, and how large" needs a product of goal and features that
+    one stop step per demo does not teach. This head learns it from every demo step.
     """
 
     def __init__(self, config: ModelConfig):
