@@ -412,13 +412,19 @@ def export_checkpoint(source, target) -> Path:
     return save_checkpoint(target, model, config, extra, dtype=torch.float16)
 
 
+def _with_defaults(fields: dict, cls) -> dict:
+    """`fields` (a saved config dict) plus the dataclass defaults of the fields it lacks."""
+    missing = {f.name: f.default for f in dataclasses.fields(cls) if f.name not in fields}
+    return {**fields, **{k: list(v) if isinstance(v, tuple) else v for k, v in missing.items()}}
+
+
 def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", model_overrides: dict | None = None,
           resume: bool = False, command: str | None = None, progress: bool = True, threads: int | None = None,
           **train_overrides) -> Path:
     """Train `policy` (rim, gru, episodic) on a DemoSet (or its folder); -> best checkpoint path."""
     from tqdm import tqdm
 
-    from rimbench.policies.models import get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
+    from rimbench.policies.models import ModelConfig, get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
     from rimbench.resources import source_revision
     from rimbench.training.demos import DemoSet
 
@@ -447,7 +453,9 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     info_path = out / "train.json"
     if resume and info_path.exists():
         old = json.loads(info_path.read_text())
-        old.setdefault("train_config", {}).setdefault("goal_swap", 0.0)   # runs from before it
+        # a run from before a field existed has that field at its default (new options start off)
+        for key, cls in (("train_config", TrainConfig), ("model_config", ModelConfig)):
+            old[key] = _with_defaults(old.get(key) or {}, cls)
         for key in ("policy", "train_config", "model_config"):
             if old.get(key) != info[key]:
                 raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")

@@ -223,6 +223,17 @@ def test_resume_refuses_another_architecture(demo_dir, tmp_path):
     with pytest.raises(RimbenchError, match="model_config"):
         train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1, resume=True,
               model_overrides={"map_h": 1, "map_w": 1})
+    # a run recorded before later options existed (their defaults are off) still resumes
+    info_path = tmp_path / "r" / "train.json"
+    info = json.loads(info_path.read_text())
+    for key, field in (("train_config", "goal_swap"), ("model_config", "goal_detector"),
+                       ("model_config", "goal_film")):
+        del info[key][field]
+    info_path.write_text(json.dumps(info))
+    train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1, resume=True)
+    with pytest.raises(RimbenchError, match="model_config"):   # but not into the option turned on
+        train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1, resume=True,
+              model_overrides={"goal_detector": True})
 
 
 class _FixedActionModel(torch.nn.Module):
