@@ -1,7 +1,9 @@
 """Procedural furniture assets for the 21 MP3D ObjectNav categories and unlabeled clutter.
 
 Every asset is built from simple solids (boxes, rounded boxes, cylinders, ellipsoids, convex
-hulls, revolved profiles and a few manifold booleans) at real-world sizes in metres.
+hulls, revolved profiles and a few manifold booleans) at real-world sizes in metres. The
+non-convex canonical meshes are shipped data (rimbench.scenes.canonical): a house build runs
+no boolean, so its content does not depend on the installed manifold3d.
 
 Asset frame: origin at the centre of the footprint on the floor, z = 0 is the bottom, +x is
 the FRONT (the side a person uses: sofa seat side, toilet bowl side, tv screen, the open
@@ -23,7 +25,6 @@ shelf) get one hull for the group.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 from dataclasses import dataclass
 from typing import Callable
@@ -33,6 +34,7 @@ import trimesh
 from trimesh.transformations import rotation_matrix
 
 from rimbench.errors import RimbenchError
+from rimbench.scenes.canonical import shipped
 from rimbench.scenes.categories import MP3D_CATEGORIES
 from rimbench.scenes.convex import DecompositionParams, convex_parts
 
@@ -147,14 +149,20 @@ def _rotate(m: trimesh.Trimesh, angle: float, axis, point=(0.0, 0.0, 0.0)) -> tr
     return m
 
 
-def _union(meshes) -> trimesh.Trimesh:
-    m = trimesh.boolean.union(list(meshes), engine="manifold")
+def _boolean(operation: str, meshes) -> trimesh.Trimesh:
+    # Only canonical builders use booleans, and only when the shipped store lacks their mesh.
+    import manifold3d  # noqa: F401  (ImportError here: the 'assets' extra is not installed)
+
+    m = getattr(trimesh.boolean, operation)(list(meshes), engine="manifold")
     return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
+
+
+def _union(meshes) -> trimesh.Trimesh:
+    return _boolean("union", meshes)
 
 
 def _difference(a, b) -> trimesh.Trimesh:
-    m = trimesh.boolean.difference([a, b], engine="manifold")
-    return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
+    return _boolean("difference", [a, b])
 
 
 def _stable_seed(*items) -> int:
@@ -376,10 +384,11 @@ def _pot(b: _B, r_top, h, rgba, x=0.0, y=0.0):
 
 
 # --------------------------------------------------------------------------------------
-# canonical non-convex meshes (depend only on kind and variant; cached per process)
+# canonical non-convex meshes (depend only on kind and variant): read from the shipped store
+# (rimbench.scenes.canonical), so no boolean runs when a house is built
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_toilet_bowl(variant: int) -> trimesh.Trimesh:
     # radius 0.19 at the rim, rim at z = 0.40, hollow bowl on a foot
     prof = [[0, 0], [0.11, 0], [0.12, 0.12], [0.16, 0.26], [0.19, 0.36], [0.19, 0.40], [0.165, 0.40],
@@ -390,25 +399,25 @@ def _canon_toilet_bowl(variant: int) -> trimesh.Trimesh:
     return _revolve(prof, 24)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_ring(r_in: float, r_out: float, h: float) -> trimesh.Trimesh:
     return _revolve([[r_in, 0], [r_out, 0], [r_out, h], [r_in, h], [r_in, 0]], 24)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_round_basin() -> trimesh.Trimesh:
     # radius 0.25 at the rim, 0.16 high
     return _revolve([[0, 0], [0.12, 0], [0.22, 0.06], [0.25, 0.14], [0.25, 0.16], [0.215, 0.16],
                      [0.195, 0.09], [0.10, 0.045], [0, 0.04]], 24)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_vessel_basin() -> trimesh.Trimesh:
     # radius 0.2, 0.14 high bowl
     return _revolve([[0, 0], [0.08, 0], [0.17, 0.05], [0.2, 0.14], [0.185, 0.14], [0.155, 0.06], [0.07, 0.02], [0, 0.02]], 24)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_box_basin() -> trimesh.Trimesh:
     # 0.45 (x) by 0.6 (y) by 0.16, walls 0.025, bottom 0.03
     outer = _rbox((0.45, 0.6, 0.16), 0.03, (0, 0, 0.08))
@@ -416,7 +425,7 @@ def _canon_box_basin() -> trimesh.Trimesh:
     return _difference(outer, inner)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_tub(variant: int) -> trimesh.Trimesh:
     """Hollow bath tubs, 0.75 (x) by 1.7 (y) by 0.55 (z)."""
     if variant == 1:  # freestanding oval, revolved then scaled by the builder
@@ -431,7 +440,7 @@ def _canon_tub(variant: int) -> trimesh.Trimesh:
     return _difference(outer, inner)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_foliage(variant: int) -> trimesh.Trimesh:
     """Plant foliage in a unit-ish frame: base of the foliage at z = 0, centred on the z axis."""
     rng = _canon_rng("plant", variant)
@@ -477,7 +486,7 @@ def _canon_foliage(variant: int) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_clothes_pile() -> trimesh.Trimesh:
     rng = _canon_rng("clothes", 0)
     blobs = []
@@ -491,7 +500,7 @@ def _canon_clothes_pile() -> trimesh.Trimesh:
     return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_beanbag() -> trimesh.Trimesh:
     body = _ell((0.42, 0.42, 0.22), (0.03, 0, 0.22), sub=2)
     back = _ell((0.2, 0.36, 0.3), (-0.22, 0, 0.42), sub=2)
@@ -500,13 +509,13 @@ def _canon_beanbag() -> trimesh.Trimesh:
     return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_bin() -> trimesh.Trimesh:
     # open waste bin, radius 0.14, 0.32 tall
     return _revolve([[0, 0], [0.12, 0], [0.14, 0.32], [0.13, 0.32], [0.11, 0.015], [0, 0.015]], 20)
 
 
-@functools.lru_cache(maxsize=None)
+@shipped
 def _canon_vase(variant: int) -> trimesh.Trimesh:
     if variant == 0:  # tall floor vase, 0.7
         prof = [[0, 0], [0.09, 0], [0.15, 0.2], [0.14, 0.42], [0.07, 0.6], [0.065, 0.66], [0.09, 0.7], [0.07, 0.7],
