@@ -6,3 +6,18 @@ from rimbench.sim.gl import select_backend as _select_backend
 GL_BACKEND = _select_backend()
 
 __version__ = "0.1.0"
+
+ENV_ID = "rimbench/ObjectNav-v0"
+
+
+def _register_envs() -> None:
+    """`import rimbench` registers the env, so gymnasium.make(ENV_ID) works after it, and
+    gymnasium.make("rimbench:rimbench/ObjectNav-v0") works without it (gymnasium imports
+    the module named before the colon). The env module itself loads at make time."""
+    import gymnasium
+
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="rimbench.tasks.env:make")
+
+
+_register_envs()

@@ -204,6 +204,38 @@ def episodes_generate(benchmark_name, split, houses, per_house, out):
     click.echo("  " + ", ".join(f"{c} {n}" for c, n in sorted(counts.items(), key=lambda kv: -kv[1])))
 
 
+@episodes.command("check")
+@click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
+@click.option("--split", default="val", show_default=True)
+@click.option("--houses", type=int, default=None, help="only the first N houses of the split")
+@click.option("--full", is_flag=True, help="also sample the split again and compare the whole file")
+@user_errors
+def episodes_check(benchmark_name, split, houses, full):
+    """Build a split's houses from their seeds and compare them with its episode file.
+
+    Exit status 1 when a content hash or a geodesic distance differs: this machine's libraries
+    do not build the houses the episodes were made for. Run it with a fresh RIMBENCH_CACHE."""
+    from rimbench.resources import library_versions
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.episodes import EpisodeSet, check_episode_set
+
+    benchmark = get_benchmark(benchmark_name)
+    path = benchmark.episode_file(split)
+    if path is None:
+        raise RimbenchError(f"benchmark {benchmark.name} has no episode file for split '{split}'")
+    scenes = sorted(EpisodeSet.load(path).scene_hashes)[:houses] if houses else None
+    problems = check_episode_set(benchmark, split, scenes=scenes, full=full, progress=True)
+    for line in problems:
+        click.echo(line)
+    checked = len(scenes) if scenes else "all"
+    if problems:
+        click.echo(f"{benchmark.name}/{split}: {len(problems)} differences in {checked} houses "
+                   f"with {library_versions()}", err=True)
+        raise SystemExit(1)
+    click.echo(f"{benchmark.name}/{split}: {checked} houses match {path.name} "
+               f"({library_versions()})")
+
+
 def camera_overrides(robot: str, camera_preset=None, width=None, image_height=None, hfov=None,
                      vfov=None, camera_height=None, tilt=None, mount=None, depth_min=None,
                      depth_max=None, depth_noise=None) -> dict:

@@ -60,3 +60,21 @@ def source_revision() -> str:
     if rev.returncode or not rev.stdout.strip():
         return "unknown"
     return rev.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+# The libraries whose output a house, its navmesh or an episode set is made of.
+SCENE_LIBRARIES = ("numpy", "scipy", "trimesh", "manifold3d", "coacd", "mujoco", "dm-control",
+                   "opencv-python-headless", "scikit-fmm")
+
+
+def library_versions(names=SCENE_LIBRARIES) -> str:
+    """'numpy 2.4.6, scipy 1.17.1, ...' of the installed versions ('-' where missing)."""
+    from importlib import metadata
+
+    def version(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "-"
+
+    return ", ".join(f"{name} {version(name)}" for name in names)

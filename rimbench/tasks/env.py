@@ -15,11 +15,13 @@ id, and optionally `semantic` (H, W, 1) int32 category id per pixel (-1: none) a
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+import rimbench
 from rimbench.errors import RimbenchError
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.house import House, load_house
@@ -33,7 +35,19 @@ from rimbench.tasks.episodes import Episode, EpisodeSet, goal_targets
 from rimbench.tasks.expert import ShortestPathFollower, wrap_angle
 from rimbench.tasks.metrics import StepState, default_measures
 
-ENV_ID = "rimbench/ObjectNav-v0"
+ENV_ID = rimbench.ENV_ID
+
+
+@dataclass(frozen=True)
+class Reward:
+    """Habitat's ObjectNav reward (habitat-lab's objectnav configs): each step earns
+    slack + distance_scale * (previous - current distance_to_goal), and the step whose
+    `stop` succeeds earns success_reward on top. Pass `reward=Reward(...)` or a dict of its
+    fields to the env to change it."""
+
+    success_reward: float = 2.5
+    slack_reward: float = -0.001
+    distance_scale: float = 1.0
 
 
 def load_episode_set(benchmark: Benchmark, split: str, episodes=None) -> EpisodeSet:
@@ -83,7 +97,12 @@ class ObjectNavEnv(gym.Env):
 
     def __init__(self, benchmark: str | Benchmark = "objectnav-tiago", split: str = "val",
                  camera: CameraSpec | dict | None = None, episodes=None, semantic: bool = False,
-                 expert: bool = False, render_mode: str | None = None, lidar: bool = False):
+                 expert: bool = False, render_mode: str | None = None, lidar: bool = False,
+                 reward: Reward | dict | None = None):
+        try:
+            self.reward = reward if isinstance(reward, Reward) else Reward(**(reward or {}))
+        except TypeError as exc:
+            raise RimbenchError(f"reward: {exc}") from None
         self.benchmark = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
         self.split = split
         if isinstance(camera, CameraSpec):
@@ -197,10 +216,15 @@ class ObjectNavEnv(gym.Env):
         self.world.set_base_pose(*self._position, self._yaw)
         self._steps += 1
         stop = action == Action.STOP
+        previous = self.measures.values()["distance_to_goal"]
         self.measures.update(self._state(stop=stop, collided=collided))
+        values = self.measures.values()
+        reward = (self.reward.slack_reward
+                  + self.reward.distance_scale * (previous - values["distance_to_goal"])
+                  + self.reward.success_reward * values["success"])   # success needs stop
         terminated = stop
         truncated = not stop and self._steps >= self.benchmark.max_steps
-        return self._observation(), 0.0, terminated, truncated, self._info()
+        return self._observation(), float(reward), terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -256,10 +280,8 @@ class ObjectNavEnv(gym.Env):
         return float(self._position[0]), float(self._position[1]), float(self._yaw)
 
 
-def register() -> None:
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="rimbench.tasks.env:ObjectNavEnv",
-                     disable_env_checker=False)
-
-
-register()
+def make(**kwargs) -> gym.Env:
+    """gymnasium's entry point: the env under a TimeLimit of its benchmark's max_steps, so
+    wrappers see the step budget in `env.spec.max_episode_steps`."""
+    env = ObjectNavEnv(**kwargs)
+    return gym.wrappers.TimeLimit(env, env.benchmark.max_steps)

@@ -33,6 +33,7 @@ MIN_GEODESIC, MAX_GEODESIC = 1.0, 30.0   # Habitat's episode generator bounds
 MIN_GEO_EUCLID_RATIO = 1.1   # nearly straight episodes are kept only rarely, as in Habitat
 STRAIGHT_KEEP_PROB = 0.02
 VISIBILITY_SAMPLES = 24      # rays per view point, to points of the object's surface
+GEODESIC_TOLERANCE = 0.003   # m: a recomputed start distance against the file's (check_episode_set)
 
 
 def yaw_to_quat(yaw: float) -> list[float]:
@@ -328,3 +329,56 @@ def generate_episode_set(benchmark, split: str, seeds=None, per_house: int | Non
     return EpisodeSet(benchmark=benchmark.name, split=split, episodes=episodes,
                       goals_by_category=goals_by_category, scene_hashes=hashes,
                       category_to_task_category_id=ids)
+
+
+def check_episode_set(benchmark, split: str, scenes=None, full: bool = False,
+                      progress: bool = False) -> list[str]:
+    """What differs when a split's houses are built on this machine: one line per problem.
+
+    Each house is built from its seed (no house cache) and must give the content hash the
+    episode set records, and each of its episodes the recorded geodesic start distance. With
+    `full`, the whole split is sampled again (goals, view points, starts) and must equal the
+    file. `scenes` limits the check to some scene ids (a CI sample). Use a fresh RIMBENCH_CACHE:
+    only the convex decompositions are read from it, but a stale one could hide a change.
+    """
+    from tqdm import tqdm
+
+    from rimbench.robots.embodiment import get_embodiment
+    from rimbench.scenes.house import generate_house
+
+    path = benchmark.episode_file(split)
+    episode_set = EpisodeSet.load(path)
+    embodiment = get_embodiment(benchmark.robot)
+    problems = []
+    chosen = sorted(episode_set.scene_hashes if scenes is None else scenes)
+    for scene_id in tqdm(chosen, desc=f"check {benchmark.name}/{split}", unit="house",
+                         disable=not progress):
+        if scene_id not in episode_set.scene_hashes:
+            problems.append(f"{path.name}: no scene {scene_id}")
+            continue
+        house = generate_house(int(scene_id.rsplit("_", 1)[1]))
+        expected = episode_set.scene_hashes[scene_id]
+        if house.content_hash != expected:
+            problems.append(f"{scene_id}: content hash {house.content_hash[:12]}, "
+                            f"{path.name} records {expected[:12]}")
+            continue
+        nav = house.navmesh(embodiment.radius, embodiment.height)
+        for episode in (e for e in episode_set.episodes if e.scene_id == scene_id):
+            field_ = GeodesicField(nav, goal_targets(episode_set.goals(episode)))
+            geodesic = round(float(field_.distance_at(np.asarray(episode.start_position[:2]))), 4)
+            recorded = episode.info["geodesic_distance"]
+            # The file's view points are rounded to 0.1 mm, so fast marching starts from
+            # slightly moved targets (measured: up to 1 mm); a changed navmesh moves a
+            # geodesic by centimetres, and `full` compares the unrounded sampling exactly.
+            if abs(geodesic - recorded) > GEODESIC_TOLERANCE:
+                problems.append(f"{scene_id} episode {episode.episode_id}: geodesic distance "
+                                f"{geodesic} m, {path.name} records {recorded} m")
+    if full and not problems:
+        seeds = [int(s.rsplit("_", 1)[1]) for s in sorted(episode_set.scene_hashes)]
+        again = generate_episode_set(benchmark, split, seeds=seeds, progress=progress).to_dict()
+        again = json.loads(json.dumps(again))   # tuples -> lists, as read from the file
+        stored = json.loads(gzip.decompress(path.read_bytes()))
+        for key in stored:
+            if again.get(key) != stored[key]:
+                problems.append(f"{path.name}: '{key}' differs when the split is sampled again")
+    return problems

@@ -205,3 +205,65 @@ def test_lidar_observation_on_request(episode_file):
     assert np.isfinite(obs["lidar"]).any() and (obs["lidar"][np.isfinite(obs["lidar"])] > 0.05).all()
     assert "lidar" not in _env(episode_file).reset(options={"episode_index": 0})[0]
     env.close()
+
+
+def test_make_sets_the_benchmarks_step_budget_visible_to_wrappers(episode_file, tmp_path):
+    name, path = episode_file
+    env = gym.make(ENV_ID, benchmark=name, split="val", episodes=path)
+    assert env.spec.max_episode_steps == get_benchmark(name).max_steps == 500
+    toml = tmp_path / "short.toml"
+    toml.write_text(get_benchmark(name).path.read_text().replace("max_steps = 500", "max_steps = 4"))
+    short = gym.make(ENV_ID, benchmark=str(toml), split="val", episodes=path)
+    assert short.spec.max_episode_steps == 4
+    short.reset(options={"episode_index": 0})
+    for _ in range(4):
+        _, _, terminated, truncated, _ = short.step(int(Action.TURN_LEFT))
+    assert truncated and not terminated
+    env.close(), short.close()
+
+
+def test_gym_make_with_the_module_prefix_needs_no_import(episode_file):
+    import subprocess
+    import sys
+
+    name, path = episode_file
+    code = ("import gymnasium as gym, sys\n"
+            f"env = gym.make('rimbench:{ENV_ID}', benchmark='{name}', episodes='{path}')\n"
+            "obs, info = env.reset(options={'episode_index': 0})\n"
+            "print(env.spec.max_episode_steps, obs['rgb'].shape)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[0] == "500"
+
+
+def test_reward_is_habitats_objectnav_reward(episode_file):
+    env = _env(episode_file, expert=True)
+    obs, info = env.reset(options={"episode_index": 0})
+    distance = info["distance_to_goal"]
+    # the first step turns: no distance change, only the slack
+    _, reward, *_ = env.step(Action.TURN_LEFT)
+    assert reward == pytest.approx(-0.001, abs=1e-9)
+    _free_heading(env)
+    info = env._info()
+    distance = info["distance_to_goal"]
+    _, reward, _, _, info = env.step(Action.MOVE_FORWARD)
+    assert info["distance_to_goal"] != distance
+    assert reward == pytest.approx(-0.001 + distance - info["distance_to_goal"], abs=1e-9)
+    # the oracle to the goal: the stop that succeeds earns 2.5 on top
+    obs, _, _, _, info = env.step(Action.TURN_LEFT)
+    for _ in range(500):
+        before = info["distance_to_goal"]
+        action = int(obs["expert_action"][0])
+        obs, reward, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert action == Action.STOP and info["success"] == 1.0
+    assert reward == pytest.approx(2.5 - 0.001 + before - info["distance_to_goal"], abs=1e-9)
+    env.close()
+    custom = _env(episode_file, reward={"success_reward": 10.0, "slack_reward": -0.01})
+    custom.reset(options={"episode_index": 0})
+    _, reward, _, _, info = custom.step(Action.STOP)
+    assert reward == pytest.approx(-0.01 + 10.0 * info["success"], abs=1e-9)
+    custom.close()
+    with pytest.raises(RimbenchError, match="reward"):
+        _env(episode_file, reward={"bonus": 1.0})
