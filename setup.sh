@@ -1,11 +1,15 @@
 #!/usr/bin/env bash
 # Sets rimbench up on a fresh machine: the system libraries for headless rendering, a virtual
-# environment in .venv, the CPU build of torch, then rimbench itself (a regular, non-editable
-# install). `bash setup.sh --test` also installs what the tests need.
+# environment in .venv, the CPU build of torch, the exact versions of requirements.lock, then
+# rimbench itself (a regular, non-editable install). The lock holds the test tools too;
+# `--test` is accepted for the README's test command.
+#
+# GPU users: install your CUDA build of torch into .venv first (for example
+# `.venv/bin/pip install torch --index-url https://download.pytorch.org/whl/cu128`); an
+# installed torch is kept. The lock is for CPython 3.11 on Linux x86_64; another Python
+# installs from pyproject.toml's ranges instead, and says so.
 set -euo pipefail
 cd "$(dirname "$0")"
-extras=""
-[ "${1:-}" = "--test" ] && extras="[test]"
 
 # Headless OpenGL: Mesa's EGL with the llvmpipe software rasteriser (no GPU, no display).
 missing=()
@@ -29,5 +33,11 @@ if ! .venv/bin/python -c "import torch" >/dev/null 2>&1; then
   "${pip[@]}" install torch==2.13.0 ||
     "${pip[@]}" install torch --index-url https://download.pytorch.org/whl/cpu
 fi
-"${pip[@]}" install ".${extras}"
+if .venv/bin/python -c 'import platform, sys; sys.exit(sys.version_info[:2] != (3, 11) or platform.machine() != "x86_64")'; then
+  "${pip[@]}" install -r requirements.lock
+  "${pip[@]}" install --no-deps .
+else
+  echo "setup: requirements.lock is for CPython 3.11 on x86_64; installing from pyproject.toml's ranges"
+  "${pip[@]}" install ".[test]"
+fi
 echo "setup: rimbench installed in $(pwd)/.venv"

@@ -86,6 +86,7 @@ def _collect_house(job: _HouseJob) -> dict:
     from rimbench.policies.base import PolicyContext
     from rimbench.policies.encoders import load_encoder
     from rimbench.policies.fbe import FBEPolicy
+    from rimbench.scenes.house import scene_id_for_seed
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.env import ObjectNavEnv
     from rimbench.tasks.episodes import generate_episode_set
@@ -170,8 +171,11 @@ def _collect_house(job: _HouseJob) -> dict:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(job.shard, buf.getvalue())
+    # the house's content hash: which house the demos were collected in (episode sets record
+    # theirs the same way)
     return {"seed": job.seed, "requested": job.count, "episodes": len(records), "steps": int(offsets[-1]),
-            "success": sum(r["success"] for r in records), "shard": Path(job.shard).name}
+            "success": sum(r["success"] for r in records), "shard": Path(job.shard).name,
+            "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}
 
 
 # ----------------------------------------------------------------------------- collection

@@ -89,6 +89,11 @@ def test_demos_are_successful_compact_and_consistent(demo_dir):
     assert stats["success"] == 1.0 and stats["inflection_coefficient"] > 1.0
     manifest = json.loads((demo_dir / "manifest.json").read_text())
     assert manifest["stats"]["episodes"] == 3 and manifest["config"]["expert"] == "shortest"
+    # each shard names the content of the house it was collected in
+    from rimbench.scenes.house import load_house
+
+    for shard in manifest["shards"]:
+        assert shard["scene_hash"] == load_house(shard["seed"]).content_hash
 
 
 def test_demo_collection_resumes_and_refuses_another_config(demo_dir, encoder_file):
