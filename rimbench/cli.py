@@ -466,13 +466,16 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--goal-swap", type=float, default=0.0, show_default=True,
               help="weight of a loss against stopping at the demos' stops under another goal "
                    "(0: off, the paper's losses)")
+@click.option("--blind", type=click.Choice(["keep", "mask", "drop"]), default="keep", show_default=True,
+              help="explore demos that walk to a goal their camera never showed (a blind "
+                   "handover): keep them, mask their action loss from the handover on, or drop them")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
               help="also write the best checkpoint here as an inference model in float16 (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, goal_film, goal_detector, aux, goal_swap, seed, threads, export):
+                  no_agent_pose, goal_film, goal_detector, aux, goal_swap, blind, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
     import shlex
     import sys
@@ -498,7 +501,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model["goal_detector"] = True
     if goal_swap < 0:
         raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
-    overrides = {"seed": seed, "goal_swap": goal_swap}
+    overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind}
     if epochs is not None:
         overrides["epochs"] = epochs
     out = out or f"runs/{policy}-{config_name}"

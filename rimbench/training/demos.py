@@ -516,6 +516,20 @@ class DemoSet:
         c = episode.area.shape[1]
         return np.unpackbits(episode.presence_bits[index], axis=-1)[:, :c].astype(bool)
 
+    def blind_handover(self, episode: DemoEpisode) -> int | None:
+        """The step from which the explore expert walked to a goal its camera never showed:
+        it handed over to the shortest-path follower (budget spent, frontiers exhausted) with
+        the goal category in none of its frames up to the handover. None when the goal was
+        seen first, or the expert never explored (shortest, or no handover recorded).
+
+        Read from the stored ground-truth presence bits, not from `switch_reason`: FBE's own
+        stop on a glimpse of the goal is a reason of its own."""
+        step = episode.meta.get("switch_step")
+        if step is None:
+            return None
+        seen = self.presence(episode, np.arange(min(int(step) + 1, len(episode))))
+        return None if seen[:, int(episode.meta["objectgoal"])].any() else int(step)
+
 
 def demo_summary(demos: DemoSet) -> str:
     s = demos.stats()

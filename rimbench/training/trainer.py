@@ -54,6 +54,9 @@ class TrainConfig:
     val_fraction: float = 0.05
     seed: int = 0
     goal_swap: float = 0.0            # weight of the swapped-goal stop loss (0: off, the paper)
+    # demos whose explore expert handed over blind (DemoSet.blind_handover): "keep" them,
+    # "mask" the action loss from the handover on, or "drop" the episodes
+    blind: str = "keep"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -98,9 +101,15 @@ class Sequence:
         return len(self.action)
 
 
-def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool) -> list[Sequence]:
+BLIND_MODES = ("keep", "mask", "drop")
+
+
+def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
+                       blind: str = "keep") -> list[Sequence]:
     from rimbench.policies.models import inflection_weights
 
+    if blind not in BLIND_MODES:
+        raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
     out = []
     for ep in demos.episodes:
         if ep.meta["success"] <= 0:
@@ -108,14 +117,20 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
         keep = ep.keep()
         if keep.size == 0:
             continue
+        handover = demos.blind_handover(ep) if blind != "keep" else None
+        if handover is not None and blind == "drop":
+            continue
         action = ep.label[keep]                                   # the expert's choices
         # the policy is fed what it really did last ("none" at step 0)
         prev = np.concatenate([[num_actions], ep.action[keep][:-1]])
+        weight = inflection_weights(torch.as_tensor(action), coefficient).numpy()
+        if handover is not None:   # "mask": the steps still run (memory), without an action loss
+            weight = np.where(keep >= handover, 0.0, weight).astype(weight.dtype)
         out.append(Sequence(
             goal=int(ep.meta["objectgoal"]), rgb=ep.rgb[keep], depth=ep.depth[keep],
             gps=ep.gps[keep], compass=ep.compass[keep], action=action, prev_action=prev,
             step=np.arange(len(keep)),
-            weight=inflection_weights(torch.as_tensor(action), coefficient).numpy(),
+            weight=weight,
             map_target=demos.map_target(ep, keep) if with_map else None,
             presence=demos.presence(ep, keep), area=ep.area[keep].astype(np.float32),
             scene_id=ep.meta["scene_id"]))
@@ -465,7 +480,8 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
                             f"or pick another --out")
     atomic_write_text(info_path, json.dumps(info, indent=1))
 
-    seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim")
+    seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim",
+                              blind=tcfg.blind)
     train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
     torch.manual_seed(tcfg.seed)
     model = make_model(policy, mcfg)

@@ -597,3 +597,32 @@ def test_lidar_guard_vetoes_forward_and_keeps_turning_one_way(checkpoints):
     assert act(off, wall, 0) == Action.MOVE_FORWARD
     with pytest.raises(RimbenchError, match="lidar_guard"):
         make_policy("rim", context, checkpoint=str(checkpoints["rim"]), lidar_guard=-1)
+
+
+def test_blind_handovers_are_found_from_the_frames_and_masked_or_dropped(demo_dir):
+    from rimbench.training.trainer import training_sequences
+
+    demos = DemoSet(demo_dir)
+    coefficient = demos.inflection_coefficient()
+    assert all(demos.blind_handover(ep) is None for ep in demos.episodes)   # shortest: no handover
+    blind, sighted = demos.episodes[0], demos.episodes[1]
+    for ep, step in ((blind, 4), (sighted, 6)):
+        ep.meta["switch_step"] = step
+        goal = int(ep.meta["objectgoal"])
+        bits = np.unpackbits(ep.presence_bits, axis=-1)
+        bits[:, goal] = 0
+        if ep is sighted:
+            bits[3, goal] = 1          # the goal was in a frame before the handover
+        ep.presence_bits = np.packbits(bits, axis=-1)
+    assert demos.blind_handover(blind) == 4 and demos.blind_handover(sighted) is None
+    kept = training_sequences(demos, coefficient, 6, with_map=False)
+    masked = training_sequences(demos, coefficient, 6, with_map=False, blind="mask")
+    dropped = training_sequences(demos, coefficient, 6, with_map=False, blind="drop")
+    assert len(kept) == len(masked) == 3 and len(dropped) == 2
+    original = blind.keep()
+    assert (masked[0].weight[original >= 4] == 0).all()
+    assert (masked[0].weight[original < 4] == kept[0].weight[original < 4]).all()
+    assert (masked[1].weight == kept[1].weight).all()                   # it saw the goal first
+    assert (dropped[0].action == kept[1].action).all()
+    with pytest.raises(RimbenchError, match="blind"):
+        training_sequences(demos, coefficient, 6, with_map=False, blind="hide")
