@@ -104,8 +104,10 @@ def installed(venv: Path) -> dict[str, str]:
 
 def compare_run(venv: Path, env: dict, policy: str, episodes: int, work: Path) -> list[str]:
     out = work / f"run-{policy}"
-    sh([str(venv / "bin" / "rimbench"), "run", "--policy", policy, "--episodes", str(episodes),
-        "--plots", "0", "--out", str(out)], env=env)
+    run = sh([str(venv / "bin" / "rimbench"), "run", "--policy", policy, "--episodes", str(episodes),
+              "--plots", "0", "--out", str(out)], env=env, check=False)
+    if run.returncode:
+        return [f"run {policy}: " + (run.stderr.strip().splitlines() or ["failed"])[-1]]
     committed = ROOT / "baselines" / "results" / "objectnav-tiago" / policy / "episodes.jsonl"
     want = [json.loads(line) for line in committed.read_text().splitlines()[:episodes]]
     got = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
@@ -145,9 +147,12 @@ def main() -> int:
             for split in SPLITS:
                 cmd = [rimbench, "episodes", "check", "--benchmark", benchmark, "--split", split]
                 out = sh(cmd + (["--full"] if args.full else []), env=env, check=False)
-                print(out.stdout.strip().splitlines()[-1] if out.stdout.strip() else out.stderr[-500:])
-                if out.returncode:
-                    problems += out.stdout.strip().splitlines() or [out.stderr[-500:]]
+                lines = out.stdout.strip().splitlines()
+                if out.returncode == 0:
+                    print(lines[-1])
+                else:
+                    print(f"{benchmark}/{split}: {len(lines)} differences")
+                    problems += [f"{benchmark}/{split}: {line}" for line in lines] or [out.stderr[-500:]]
         canon = sh([str(venv / "bin" / "python"), "-m", "rimbench.scenes.canonical"], env=env, check=False)
         print("canonical meshes:", (canon.stdout or canon.stderr).strip().splitlines()[-1])
         for policy in RUN_POLICIES:

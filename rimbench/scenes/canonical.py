@@ -162,6 +162,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rimbench: error: rebuilding canonical meshes needs {exc.name} "
               f"(pip install 'rimbench[assets]')", file=sys.stderr)
         return 2
+    except Exception as exc:  # noqa: BLE001 - e.g. a trimesh without the manifold engine
+        print(f"rimbench: error: the installed libraries cannot rebuild the canonical meshes "
+              f"({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
     changed = [k for k, (v, f) in meshes.items()
                if k not in stored or mesh_digest(v, f) != mesh_digest(*stored[k])]
     print(f"{len(meshes)} canonical meshes; {len(changed)} differ from the shipped store"
