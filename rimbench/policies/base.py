@@ -48,6 +48,7 @@ class PolicyContext:
     robot_radius: float = 0.18         # footprint radius used for navigability (m)
     camera_forward_m: float = 0.0      # optical centre ahead of the base centre at the initial tilt (m)
     lidar_angles: tuple[float, ...] = ()   # the 2D lidar's ray directions from the heading (rad); () none
+    benchmark: str = ""                # its name (picks a learned policy's default checkpoint)
 
     @classmethod
     def from_benchmark(cls, benchmark, camera: CameraSpec | None = None, num_envs: int = 1,
@@ -81,7 +82,8 @@ class PolicyContext:
                    success_distance=bench.success_distance, num_envs=int(num_envs),
                    seed=int(seed), robot_radius=float(embodiment.radius),
                    camera_forward_m=forward,
-                   lidar_angles=tuple(embodiment.lidar.angles()) if embodiment.lidar else ())
+                   lidar_angles=tuple(embodiment.lidar.angles()) if embodiment.lidar else (),
+                   benchmark=bench.name)
 
     def replace(self, **changes) -> "PolicyContext":
         return dataclasses.replace(self, **changes)

@@ -47,8 +47,14 @@ from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
 
 
-def shipped_checkpoint(name: str):
-    """baselines/checkpoints/NAME.safetensors (e.g. 'rim-cpu-small')."""
+def shipped_checkpoint(name: str, benchmark: str = ""):
+    """The default checkpoint NAME (e.g. 'rim-cpu-small') of a benchmark: the default
+    benchmark's in baselines/checkpoints/, another's in baselines/checkpoints/BENCHMARK/
+    (checkpoints are trained for one robot and camera; another benchmark's would run blind)."""
+    from rimbench.tasks.benchmark import DEFAULT_BENCHMARK
+
+    if benchmark and benchmark != DEFAULT_BENCHMARK:
+        return data_path("baselines", "checkpoints", benchmark, f"{name}.safetensors")
     return data_path("baselines", "checkpoints", f"{name}.safetensors")
 
 
@@ -67,10 +73,11 @@ class LearnedPolicy(Policy):
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
         torch.set_num_threads(int(threads or 1))
-        path = checkpoint or shipped_checkpoint(self.default_checkpoint)
+        path = checkpoint or shipped_checkpoint(self.default_checkpoint, context.benchmark)
         if checkpoint is None and not path.is_file():
-            raise RimbenchError(f"no shipped checkpoint {path}; train one with `rimbench train "
-                                f"--policy {self.kind}` and pass checkpoint=FILE")
+            raise RimbenchError(f"no shipped {self.kind} checkpoint for benchmark "
+                                f"{context.benchmark or 'objectnav-tiago'} ({path}); train one with "
+                                f"`rimbench train --policy {self.kind}` and pass checkpoint=FILE")
         self.model = load_checkpoint(path, expected_kind=self.kind)
         self.checkpoint = str(path)
         extra = getattr(self.model, "checkpoint_extra", {}) or {}

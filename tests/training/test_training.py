@@ -532,6 +532,21 @@ def test_checkpoint_of_another_kind_is_refused(checkpoints):
         make_policy("rim", context, checkpoint=str(checkpoints["gru"]))
 
 
+def test_default_checkpoints_are_per_benchmark(monkeypatch, tmp_path):
+    from rimbench.policies import learned, make_policy
+    from rimbench.policies.base import PolicyContext
+
+    tiago = PolicyContext.from_benchmark("objectnav-tiago", measure_camera=False)
+    habitat = PolicyContext.from_benchmark("objectnav-habitat", measure_camera=False)
+    assert tiago.benchmark == "objectnav-tiago" and habitat.benchmark == "objectnav-habitat"
+    assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-tiago").parent.name == "checkpoints"
+    assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-habitat").parent.name == "objectnav-habitat"
+    # a benchmark without its own checkpoints is refused, not run with another robot's
+    monkeypatch.setattr(learned, "data_path", lambda *parts: tmp_path.joinpath(*parts))
+    with pytest.raises(RimbenchError, match="no shipped rim checkpoint for benchmark objectnav-habitat"):
+        make_policy("rim", habitat)
+
+
 def test_exported_checkpoint_is_small_and_acts_the_same(checkpoints, tmp_path):
     from safetensors.torch import load_file
 
