@@ -331,6 +331,23 @@ def leaderboard_command(result_dirs, out, first):
     click.echo(leaderboard(list(result_dirs), out=out, first=first))
 
 
+@main.command("compare")
+@click.argument("run_a")
+@click.argument("run_b")
+@click.option("--boot", type=int, default=2000, show_default=True, help="bootstrap resamples")
+@user_errors
+def compare_command(run_a, run_b, boot):
+    """Paired difference A - B per metric with a 95% CI clustered by house.
+
+    RUN_A and RUN_B are run folders, or comma-separated folders of one policy's training
+    seeds (each episode is averaged over them first)."""
+    from rimbench.tasks.compare import compare
+
+    if boot < 1:
+        raise RimbenchError(f"--boot {boot}: a positive number of resamples")
+    click.echo(compare(run_a.split(","), run_b.split(","), n_boot=boot))
+
+
 @main.group()
 def demos():
     """Expert demonstrations for behaviour cloning."""
