@@ -10,7 +10,7 @@ then rimbench with the chosen versions (newest: every dependency's newest releas
 rimbench's own ranges, plus manifold3d), and with a fresh RIMBENCH_CACHE (the house cache is
 keyed by the generator's source, so a warm one would hide drift) runs:
 
-1. `rimbench episodes check` on the val and test episode sets of every shipped benchmark:
+1. `rimbench episodes check` on the val, test and val-large episode sets of every benchmark:
    each house built from its seed must give the recorded content hash and every episode its
    recorded geodesic start distance (--full: the splits are sampled again and must equal
    the files, view points included);
@@ -39,7 +39,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TORCH = os.environ.get("RIMBENCH_TORCH", "torch==2.13.0")
 BENCHMARKS = ("objectnav-tiago", "objectnav-habitat")
-SPLITS = ("val", "test")
+SPLITS = ("val", "test", "val-large")
 RUN_POLICIES = ("fbe", "rim")
 TIMING = {"wall_time_s"}
 

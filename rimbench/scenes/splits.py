@@ -29,9 +29,30 @@ def split_names() -> list[str]:
     return list(_splits())
 
 
-def split_seeds(split: str) -> range:
+def split_seeds(split: str) -> list[int]:
+    """The house seeds of a split, in order: `seeds = [start, stop)` or a list of such ranges
+    (a split grows by a new range at its end, so its first seeds stay its first)."""
     splits = _splits()
     if split not in splits:
         raise RimbenchError(f"unknown scene split '{split}'; expected one of {', '.join(splits)}")
-    start, stop = splits[split]["seeds"]
-    return range(int(start), int(stop))
+    return _seeds(split, splits[split]["seeds"])
+
+
+def _seeds(split: str, spec) -> list[int]:
+    ranges = spec if spec and isinstance(spec[0], list) else [spec]
+    try:
+        return [seed for start, stop in ranges for seed in range(int(start), int(stop))]
+    except (TypeError, ValueError):
+        raise RimbenchError(f"{data_path('scenes', 'splits.toml')}: split '{split}' seeds must be "
+                            f"[start, stop] or a list of them, got {spec!r}") from None
+
+
+def check_disjoint() -> None:
+    """No house seed is in two splits (val and test houses stay unseen in training)."""
+    owner: dict[int, str] = {}
+    for split, entry in _splits().items():
+        for seed in _seeds(split, entry["seeds"]):
+            if seed in owner:
+                raise RimbenchError(f"{data_path('scenes', 'splits.toml')}: house seed {seed} is in "
+                                    f"both '{owner[seed]}' and '{split}'")
+            owner[seed] = split

@@ -17,7 +17,9 @@ from rimbench.tasks.episodes import check_episode_set
 SAMPLE = {("objectnav-tiago", "val"): "rimbench-v1/house_000003",
           ("objectnav-tiago", "test"): "rimbench-v1/house_000507",
           ("objectnav-habitat", "val"): "rimbench-v1/house_000012",
-          ("objectnav-habitat", "test"): "rimbench-v1/house_000515"}
+          ("objectnav-habitat", "test"): "rimbench-v1/house_000515",
+          ("objectnav-tiago", "val-large"): "rimbench-v1/house_003041",
+          ("objectnav-habitat", "val-large"): "rimbench-v1/house_003066"}
 
 
 @pytest.mark.parametrize("benchmark,split", sorted(SAMPLE))
