@@ -77,3 +77,19 @@ def test_a_damaged_canonical_store_is_one_error(tmp_path, monkeypatch):
             canonical._store()
     finally:
         canonical._store.cache_clear()
+
+
+def test_episodes_check_command_exits_1_on_a_difference(monkeypatch):
+    from click.testing import CliRunner
+
+    from rimbench.cli import main
+    from rimbench.tasks import episodes
+
+    monkeypatch.setattr(episodes, "check_episode_set",
+                        lambda *a, **k: ["rimbench-v1/house_000003: content hash 0, val.json.gz records 1"])
+    result = CliRunner().invoke(main, ["episodes", "check", "--split", "val", "--houses", "1"])
+    assert result.exit_code == 1 and "content hash 0" in result.output
+    assert "numpy" in result.output          # names the installed library versions
+    monkeypatch.setattr(episodes, "check_episode_set", lambda *a, **k: [])
+    result = CliRunner().invoke(main, ["episodes", "check", "--split", "val", "--houses", "1"])
+    assert result.exit_code == 0 and "1 houses match val.json.gz" in result.output
