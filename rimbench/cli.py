@@ -368,11 +368,14 @@ def demos():
                    "(labels stay the expert's)")
 @click.option("--face-goal/--no-face-goal", default=True, show_default=True,
               help="the expert turns to the goal before its stop, so the stop is seen")
+@click.option("--inside-steps", type=int, default=0, show_default=True,
+              help="forward steps the expert walks on inside the success region before it stops "
+                   "(while they stay inside), so demo stops are not on the region's edge")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @user_errors
 def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb,
-                  face_goal, out):
+                  face_goal, inside_steps, out):
     """Collect expert demonstrations (resumable: re-run the same command to continue)."""
     import shlex
     import sys
@@ -383,7 +386,7 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
                              expert=expert, workers=workers, per_house=per_house, encoder=encoder,
                              seed=seed, perturb=perturb, face_goal=face_goal,
-                             command="rimbench " + shlex.join(sys.argv[1:]))
+                             inside_steps=inside_steps, command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
 

@@ -69,12 +69,17 @@ def dependencies() -> list[tuple[str, str]]:
     return out
 
 
+def canonical(name: str) -> str:
+    """A distribution name as PEP 503 compares them (svg.path == svg-path)."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
 def locked() -> dict[str, str]:
     pins = {}
     for line in (ROOT / "requirements.lock").read_text().splitlines():
         m = re.match(r"^([A-Za-z0-9_.-]+)==([^\s;\\]+)", line)
         if m:
-            pins[m.group(1).lower().replace("_", "-")] = m.group(2)
+            pins[canonical(m.group(1))] = m.group(2)
     return pins
 
 
@@ -99,7 +104,7 @@ def install(venv: Path, versions: str) -> None:
 
 def installed(venv: Path) -> dict[str, str]:
     out = sh([str(venv / "bin" / "python"), "-m", "pip", "list", "--format", "json"])
-    return {p["name"].lower().replace("_", "-"): p["version"] for p in json.loads(out.stdout)}
+    return {canonical(p["name"]): p["version"] for p in json.loads(out.stdout)}
 
 
 def compare_run(venv: Path, env: dict, policy: str, episodes: int, work: Path) -> list[str]:

@@ -66,6 +66,7 @@ class DemoConfig:
     map_cell_m: float = MAP_CELL_M
     perturb: float = 0.0               # DART noise: P(a step runs another action than the expert's)
     face_goal: bool = False            # the expert turns to the goal before its stop (older folders: no)
+    inside_steps: int = 0              # forward steps it walks on inside the success region first
 
 
 # ----------------------------------------------------------------------------- one house
@@ -102,7 +103,8 @@ def _collect_house(job: _HouseJob) -> dict:
     context = PolicyContext.from_benchmark(bench)
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
     mapper = FBEPolicy(context)
-    expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal)
+    expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal,
+                         inside_steps=cfg.inside_steps)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
     num_categories = len(bench.categories)
     columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided",
@@ -195,7 +197,7 @@ def _read_manifest(out: Path) -> dict | None:
 def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train", episodes: int = 100,
                   expert: str = "explore", workers: int = 1, per_house: int = 10,
                   encoder: str = "small-cnn", seed: int = 0, perturb: float = 0.0,
-                  face_goal: bool = True, command: str | None = None,
+                  face_goal: bool = True, inside_steps: int = 0, command: str | None = None,
                   progress: bool = True) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`."""
     from tqdm import tqdm
@@ -211,7 +213,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     if not 0.0 <= perturb < 1.0:
         raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
     get_benchmark(benchmark)
-    make_expert(expert)                                   # a bad name fails before any work
+    make_expert(expert, inside_steps=inside_steps)        # a bad name or option fails before any work
     seeds = list(split_seeds(split))
     houses = math.ceil(episodes / per_house)
     if houses > len(seeds):
@@ -220,10 +222,10 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     enc = load_encoder(encoder)
     config = DemoConfig(benchmark=benchmark, split=split, expert=expert, per_house=per_house,
                         encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed, perturb=perturb,
-                        face_goal=bool(face_goal))
+                        face_goal=bool(face_goal), inside_steps=int(inside_steps))
     out = Path(out)
     manifest = _read_manifest(out)
-    # keys added later (perturb, face_goal) read as their defaults in older manifests
+    # keys added later (perturb, face_goal, inside_steps) read as their defaults in older manifests
     old = {**dataclasses.asdict(DemoConfig()), **manifest["config"]} if manifest is not None else None
     if old is not None and old != dataclasses.asdict(config):
         diff = [k for k, v in dataclasses.asdict(config).items() if old.get(k) != v]

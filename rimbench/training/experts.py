@@ -35,7 +35,9 @@ policy, may read the env's privileged state (``env.house``, ``env.nav``, ``env.g
       view point of the goal category and stops: every demo succeeds unless the follower
       itself cannot reach the goal.
   With ``face_goal`` (either expert; `demos collect` turns it on) the stop comes after
-  turns to the nearest goal object, until it is in view (``Expert.face_or_stop``).
+  turns to the nearest goal object, until it is in view (``Expert.face_or_stop``); with
+  ``inside_steps`` N it first walks up to N forward steps on while they stay in the success
+  region, so the stop is not on the region's edge.
   Collisions: before a forward move it checks the step on the navmesh (``env.nav``); a
   step that would be blocked is not taken, FBE is shown the same frame again as if the
   move had been blocked (it marks the obstacle and re-plans), and if it still wants to go
@@ -82,9 +84,13 @@ class Expert(abc.ABC):
 
     name: ClassVar[str] = "expert"
 
-    def __init__(self, seed: int = 0, face_goal: bool = False):
+    def __init__(self, seed: int = 0, face_goal: bool = False, inside_steps: int = 0):
+        if int(inside_steps) != inside_steps or inside_steps < 0:
+            raise RimbenchError(f"inside_steps={inside_steps!r}: a number of forward steps, >= 0")
         self.seed = int(seed)
         self.face_goal = bool(face_goal)
+        self.inside_steps = int(inside_steps)
+        self.walked_in = 0        # forward steps taken inside the success region at this stop
         self.mode = "idle"        # what the last act() did (recorded per step by run_expert_episode)
         self.face_turns = 0
         self.face_target: np.ndarray | None = None   # the goal centre being turned to
@@ -106,6 +112,29 @@ class Expert(abc.ABC):
         return self.face_or_stop(env, obs) if action == Action.STOP else action
 
     def face_or_stop(self, env, obs: dict) -> int:
+        """The follower says `stop`: the robot is in the success region, where it first arrives,
+        on the region's edge, so a policy that stops one step short fails. With
+        `inside_steps`, the expert first walks on, up to that many forward steps, while each
+        keeps it in the region (deeper in the view points' area); then it faces and stops."""
+        if self.face_turns == 0 and self.walked_in < self.inside_steps and self._stays_inside(env):
+            self.walked_in += 1
+            self.mode = "inside"
+            return int(Action.MOVE_FORWARD)
+        action = self._face_then_stop(env, obs)
+        if action == Action.STOP:
+            self.walked_in = 0
+        return action
+
+    @staticmethod
+    def _stays_inside(env) -> bool:
+        from rimbench.scenes.navigability import segment_is_navigable
+
+        x, y, yaw = env.pose
+        ahead = np.array([x, y]) + env.benchmark.forward_step * np.array([math.cos(yaw), math.sin(yaw)])
+        return (segment_is_navigable(env.nav, np.array([x, y]), ahead)
+                and float(env.goal_field.distance_at(ahead)) < env.benchmark.success_distance)
+
+    def _face_then_stop(self, env, obs: dict) -> int:
         """The follower says `stop` (a view point reached). With `face_goal`, first turn to the
         nearest goal object, as a person looks at what they found, until it is in view
         (`goal_in_view`) or the heading is within half a turn of its centre: the view points
@@ -148,7 +177,7 @@ class ShortestExpert(Expert):
     name = "shortest"
 
     def reset(self, env, obs: dict) -> None:
-        self.mode, self.face_turns = "follow", 0
+        self.mode, self.face_turns, self.walked_in = "follow", 0, 0
 
     def act(self, env, obs: dict) -> int:
         self.mode = "follow"
@@ -284,8 +313,8 @@ class ExploreExpert(Expert):
                  room_reach: float = 0.5, unknown_weight: float = 1.0,
                  recognise_area: float = 1.0, transit_rooms: tuple[str, ...] = ("corridor",),
                  no_look_rooms: tuple[str, ...] = ("corridor",), face_goal: bool = False,
-                 **fbe_options):
-        super().__init__(seed, face_goal)
+                 inside_steps: int = 0, **fbe_options):
+        super().__init__(seed, face_goal, inside_steps)
         if not 0.0 < goal_fraction <= 1.0:
             raise RimbenchError(f"explore expert: goal_fraction={goal_fraction} must be in (0, 1]")
         if not 0.0 <= budget_fraction <= 1.0:
@@ -338,7 +367,7 @@ class ExploreExpert(Expert):
         self.visited: set[int] = set()
         self.looked: set[int] = set()
         self.recognised: set[int] = set()
-        self.steps = self.face_turns = 0
+        self.steps = self.face_turns = self.walked_in = 0
         self.switch_reason = self.switch_step = None
         start_room = self.room_at(env.pose[0], env.pose[1])
         self._looking = None
@@ -410,7 +439,7 @@ class ExploreExpert(Expert):
         return None
 
     def _follow(self, env, obs: dict, reason: str | None = None) -> int:
-        if self.switch_reason is None and self.mode not in ("follow", "face"):
+        if self.switch_reason is None and self.mode not in ("follow", "face", "inside"):
             self.switch_reason, self.switch_step = reason, self.steps
         self.mode = "follow"
         return self.follow(env, obs)
@@ -452,7 +481,7 @@ class ExploreExpert(Expert):
 
     def act(self, env, obs: dict) -> int:
         try:
-            if self.mode in ("follow", "face"):
+            if self.mode in ("follow", "face", "inside"):
                 return self._follow(env, obs)
             reason = self._handover_reason(env, obs)
             if reason is not None:
@@ -508,8 +537,9 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
     what env.step returned after it. seed, when given, seeds the env's reset (its depth noise).
 
     perturb > 0 injects noise as in DART (Laskey et al. 2017): with that probability per step
-    the env runs another move/turn than the expert's (never in a look-around or while it
-    turns to face the goal, never instead of stop), drawn from `rng`. ``labels`` keeps the
+    the env runs another move/turn than the expert's (never in a look-around, while it
+    walks into the success region or turns to face the goal, never instead of stop), drawn
+    from `rng`. ``labels`` keeps the
     expert's own choices, the training targets: a policy then also learns how the expert
     recovers from states off its path. Returns the per step lists and the outcome (module
     docstring).
@@ -530,7 +560,7 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
         t0 = time.perf_counter()
         label = action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
-        if (perturb > 0 and action != Action.STOP and expert.mode not in ("look", "face")
+        if (perturb > 0 and action != Action.STOP and expert.mode not in ("look", "face", "inside")
                 and rng.random() < perturb):
             action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
             expert.executed(action)

@@ -253,3 +253,33 @@ def test_face_goal_turns_to_the_goal_before_the_stop():
         assert unseen >= 2   # the case the option is for does occur
     finally:
         env.close()
+
+
+def test_inside_steps_walk_on_into_the_success_region_before_the_stop():
+    """The follower stops on the first state in the success region, its edge; with
+    inside_steps the expert first walks on while each step stays in the region, so a stop
+    one step short of the demo's would still succeed."""
+    from rimbench.tasks.env import ObjectNavEnv
+
+    env = ObjectNavEnv("objectnav-habitat", split="val")
+    try:
+        walked = 0
+        for index in range(8):
+            plain = run_expert_episode(env, make_expert("shortest"), index)
+            inside = run_expert_episode(env, make_expert("shortest", inside_steps=2), index)
+            assert plain["success"] == inside["success"] == 1.0
+            n = plain["steps"] - 1                       # plain's actions before its stop
+            assert inside["actions"][:n] == plain["actions"][:n]
+            extra = inside["steps"] - 1 - n
+            assert 0 <= extra <= 2
+            assert inside["actions"][n:-1] == [Action.MOVE_FORWARD] * extra
+            assert inside["modes"][n:-1] == ["inside"] * extra
+            # every state it walked through was already a success, the plain stop's included
+            for x, y in [plain["final_position"]] + [tuple(p) for p in inside["positions"][n + 1:]]:
+                assert env.goal_field.distance_at((x, y)) < env.benchmark.success_distance
+            walked += extra
+        assert walked >= 2      # the region usually has room to walk on
+    finally:
+        env.close()
+    with pytest.raises(RimbenchError, match="inside_steps"):
+        make_expert("shortest", inside_steps=-1)
