@@ -149,8 +149,8 @@ class GoalDetector(nn.Module):
     """Per-category presence logits and pixel fraction of the current frame, from the frozen
     RGB + depth features (an MLP; the demos' presence bits and areas are its targets).
 
-    Why: the behaviour-cloned models barely use the goal (docs/results-objectnav-tiago.md, "The stop ignores the
-    goal"): "is the goal in view, and how large" needs a product of goal and features that
+    Why: the behaviour-cloned models barely use the goal (docs/results-objectnav-tiago.md,
+    "The stop ignores the goal"): "is the goal in view, and how large" needs a product of goal and features that
     one stop step per demo does not teach. This head learns it from every demo step.
     """
 
