@@ -118,8 +118,8 @@ def compare_run(venv: Path, env: dict, policy: str, episodes: int, work: Path) -
     got = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     problems = []
     for a, b in zip(want, got):
-        for key in sorted(set(a) | set(b) - TIMING):
-            if key not in TIMING and a.get(key) != b.get(key):
+        for key in sorted((set(a) | set(b)) - TIMING):
+            if a.get(key) != b.get(key):
                 problems.append(f"run {policy}: episode {a['episode_id']} '{key}' differs "
                                 f"from {committed.relative_to(ROOT)}")
                 break

@@ -39,8 +39,8 @@ def paired_difference(side_a: list[dict[str, dict]], side_b: list[dict[str, dict
         raise RimbenchError("the runs compared share no episodes")
     ids = sorted(common, key=lambda e: (len(e), e))
     first = side_a[0]
-    houses = sorted({first[e]["scene_id"] for e in ids})
-    house_of = np.array([houses.index(first[e]["scene_id"]) for e in ids])
+    houses = {scene: h for h, scene in enumerate(sorted({first[e]["scene_id"] for e in ids}))}
+    house_of = np.array([houses[first[e]["scene_id"]] for e in ids])
     members = [np.flatnonzero(house_of == h) for h in range(len(houses))]
 
     def side(runs, key):
