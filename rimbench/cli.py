@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from rimbench.errors import RimbenchError
+from rimbench.io import check_writable
 
 
 def camera_options(function):
@@ -141,6 +142,7 @@ def scenes_show(seed, robot_name, views, out, **camera):
     from rimbench.scenes.house import load_house
     from rimbench.sim.views import house_sheet
 
+    check_writable(out, kind="file", what="image")   # before the house is built
     embodiment = get_embodiment(robot_name)
     default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
     spec = camera_from_options(default, **camera)
@@ -157,9 +159,11 @@ def scenes_show(seed, robot_name, views, out, **camera):
 @user_errors
 def scenes_import(mesh, labels, scene_id):
     """Turn a static indoor mesh (GLB/OBJ/PLY) with object labels into a rimbench scene."""
+    from rimbench.resources import cache_dir
     from rimbench.scenes.house import house_dir, save_house
     from rimbench.scenes.importer import import_scene
 
+    cache_dir()   # refuses an unwritable cache before the import's work
     house = import_scene(mesh, labels, scene_id=scene_id)
     directory = house_dir(house.scene_id)
     save_house(house, directory)
@@ -192,6 +196,7 @@ def episodes_generate(benchmark_name, split, houses, per_house, out):
     if path is None:
         raise RimbenchError(f"benchmark {benchmark.name} has no episode file for split "
                             f"'{split}'; give --out FILE")
+    check_writable(path, kind="file", what="episode file")
     episode_set = generate_episode_set(benchmark, split, seeds=seeds, per_house=per_house)
     episode_set.save(path)
     counts: dict[str, int] = {}
@@ -525,6 +530,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
     if epochs is not None:
         overrides["epochs"] = epochs
     out = out or f"runs/{policy}-{config_name}"
+    if export:
+        check_writable(export, kind="file", what="export file")
     best = train(policy, demo_dir, out, config=config_name, model_overrides=model, resume=resume,
                  command="rimbench " + shlex.join(sys.argv[1:]), threads=threads, **overrides)
     click.echo(f"best checkpoint: {best}")

@@ -11,6 +11,7 @@ import subprocess
 from pathlib import Path
 
 from rimbench.errors import RimbenchError
+from rimbench.io import check_writable
 
 _PACKAGE = Path(__file__).resolve().parent
 DATA_FOLDERS = ("robots", "scenes", "tasks", "baselines")
@@ -42,8 +43,18 @@ def cache_dir() -> Path:
     else:
         base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
         path = Path(base) / "rimbench"
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RimbenchError(f"cache {path}: cannot create it ({exc.strerror or exc}); set "
+                            f"RIMBENCH_CACHE to a writable directory") from None
+    if path not in _WRITABLE_CACHES:   # probed once per process: it is asked for often
+        check_writable(path, what="cache (RIMBENCH_CACHE)")
+        _WRITABLE_CACHES.add(path)
     return path
+
+
+_WRITABLE_CACHES: set[Path] = set()
 
 
 def source_revision() -> str:

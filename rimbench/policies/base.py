@@ -1,7 +1,8 @@
 """The policy protocol, what a policy is told about the task, and the policy registry.
 
-A policy acts on a batch of environments: `reset(index, objectgoal)` says a new episode
-started in batch slot `index`, `act(observations)` gets every observation with a leading
+A policy acts on a batch of environments: `reset(index, objectgoal, seed)` says a new episode
+started in batch slot `index` (`seed` is the episode's own policy seed, see `policy_seed`),
+`act(observations)` gets every observation with a leading
 batch dimension B and returns B int64 actions (rimbench.tasks.actions ids). A policy sees
 only the observations and the PolicyContext (no simulator state); a policy that needs an
 optional observation (`semantic`, `expert_action`, `lidar`) names it in `needs` so the runner
@@ -18,6 +19,8 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import functools
+import hashlib
 import importlib
 import inspect
 from dataclasses import dataclass
@@ -101,12 +104,57 @@ class Policy(abc.ABC):
         self.context = context
 
     @abc.abstractmethod
-    def reset(self, index: int, objectgoal: int) -> None:
-        """A new episode starts in batch slot `index` with this goal category id."""
+    def reset(self, index: int, objectgoal: int, seed: int | None = None) -> None:
+        """A new episode starts in batch slot `index` with this goal category id.
+
+        `seed` is the episode's policy seed (`policy_seed(run seed, episode id)`): a policy
+        that draws random numbers seeds that slot's generator from it (`episode_rng`), so an
+        episode's actions never depend on its slot, its worker, the episodes before it or a
+        resume. None (a caller outside the runner): a seed from context.seed and the slot.
+        """
 
     @abc.abstractmethod
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         """Batched observations (leading dim B) -> (B,) int64 actions."""
+
+    def identity(self) -> dict:
+        """What identifies this policy's weights by content (e.g. a checkpoint's sha256),
+        recorded in run.json: a results folder never mixes two models. {} for none."""
+        return {}
+
+
+def policy_seed(run_seed: int, episode_id: str) -> int:
+    """An episode's policy seed: a stable 32-bit hash of (run seed, episode id), a stream
+    apart from the env's reset seed (rimbench.tasks.evaluation.episode_seed)."""
+    digest = hashlib.sha256(f"{int(run_seed)}/{episode_id}/policy".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def episode_rng(context: PolicyContext, index: int, seed, salt: int = 0) -> np.random.Generator:
+    """The generator of one episode in slot `index`: from its seed (an int or a sequence of
+    ints), or from (context.seed, salt, slot) when the caller gave none."""
+    if seed is None:
+        return np.random.default_rng([int(context.seed), int(salt), int(index)])
+    return np.random.default_rng([int(x) for x in (seed if isinstance(seed, (list, tuple))
+                                                   else [seed])])
+
+
+def reset_policy(policy, index: int, objectgoal: int, seed: int) -> None:
+    """Start an episode in `policy`'s slot `index`, passing the seed when its `reset` takes
+    one (a duck-typed user policy with `reset(index, objectgoal)` still works)."""
+    if _takes_seed(type(policy)):
+        policy.reset(index, objectgoal, seed=seed)
+    else:
+        policy.reset(index, objectgoal)
+
+
+@functools.lru_cache(maxsize=None)
+def _takes_seed(cls) -> bool:
+    try:
+        params = inspect.signature(cls.reset).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "seed" or p.kind is p.VAR_KEYWORD for p in params)
 
 
 # -- registry -----------------------------------------------------------------------------------

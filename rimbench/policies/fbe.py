@@ -52,7 +52,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from rimbench.errors import RimbenchError
-from rimbench.policies.base import Policy, PolicyContext
+from rimbench.policies.base import Policy, PolicyContext, episode_rng
 from rimbench.tasks.actions import Action
 
 BIN_DEG = 0.5                 # bearing bins of the free-space polygon
@@ -157,6 +157,7 @@ class SlotMap:
     goal_visible: bool = False
     mode: str = "spin"                         # spin / explore / goal / done (for plots & tests)
     last_path: list = field(default_factory=list)   # world (x, y) of the planned path
+    rng: np.random.Generator | None = None     # this episode's draws (tie-breaking turns)
 
 
 class FBEPolicy(Policy):
@@ -200,13 +201,12 @@ class FBEPolicy(Policy):
         self.inflate_kernels = (disk_kernel(self.radius / self.res),
                                 disk_kernel(max(self.radius / 2, self.res) / self.res))
         self.blacklist_kernel = disk_kernel(self.blacklist_radius / self.res)
-        self.rng = np.random.default_rng([int(context.seed), 4729])
         self.slots: dict[int, SlotMap] = {}
         self.step_seconds = deque(maxlen=100000)   # per-slot act() wall times (s)
         self.debug: dict = {}                   # the last plan's arrays (window, trav, dist, ...)     # per-slot act() wall time, for benchmarks
 
     # -- episode bookkeeping -----------------------------------------------------------------
-    def reset(self, index: int, objectgoal: int) -> None:
+    def reset(self, index: int, objectgoal: int, seed=None) -> None:
         n = self.n
         old = self.slots.get(index)
         if old is not None and old.obstacle.shape == (n, n):
@@ -218,7 +218,8 @@ class FBEPolicy(Policy):
         self.slots[index] = SlotMap(goal=int(objectgoal), obstacle=maps[0], explored=maps[1],
                                     goal_cells=maps[2], blacklist=maps[3], goal_ban=maps[4],
                                     tilt_deg=float(self.context.camera.tilt_deg),
-                                    spin_left=self._spin_turns() if self.initial_spin else 0)
+                                    spin_left=self._spin_turns() if self.initial_spin else 0,
+                                    rng=episode_rng(self.context, index, seed, salt=4729))
 
     def _spin_turns(self) -> int:
         return int(math.ceil(360.0 / self.context.turn_angle_deg - 1e-6))
@@ -402,7 +403,7 @@ class FBEPolicy(Policy):
         if slot.collisions >= 6:      # boxed in against something the map misses: give up
             slot.collisions = 0        # this target and turn away
             self._give_up(slot)
-            return Action.TURN_LEFT if self.rng.random() < 0.5 else Action.TURN_RIGHT
+            return Action.TURN_LEFT if slot.rng.random() < 0.5 else Action.TURN_RIGHT
         for _ in range(4):             # re-plan after a target is given up
             plan = self._plan(slot, gps)
             if plan is None:

@@ -42,6 +42,7 @@ from typing import ClassVar
 import numpy as np
 
 from rimbench.errors import RimbenchError
+from rimbench.io import file_sha256
 from rimbench.policies.base import Policy, PolicyContext
 from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
@@ -80,6 +81,7 @@ class LearnedPolicy(Policy):
                                 f"`rimbench train --policy {self.kind}` and pass checkpoint=FILE")
         self.model = load_checkpoint(path, expected_kind=self.kind)
         self.checkpoint = str(path)
+        self.checkpoint_sha256 = file_sha256(path)
         extra = getattr(self.model, "checkpoint_extra", {}) or {}
         demo_config = extra.get("demo_config", {})
         spec = encoder or demo_config.get("encoder") or "small-cnn"
@@ -121,6 +123,10 @@ class LearnedPolicy(Policy):
             self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
             self.needs = frozenset({"lidar"})
 
+    def identity(self) -> dict:
+        return {"checkpoint": self.checkpoint, "checkpoint_sha256": self.checkpoint_sha256,
+                "encoder": self.encoder.name, "encoder_fingerprint": self.encoder.fingerprint}
+
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""
         while self.num_envs < batch:
@@ -137,7 +143,7 @@ class LearnedPolicy(Policy):
                 self.guard.turn.append(None)
         self.state = _concat_state(self.model, self.state, batch)
 
-    def reset(self, index: int, objectgoal: int) -> None:
+    def reset(self, index: int, objectgoal: int, seed: int | None = None) -> None:
         if index >= self.num_envs:
             self._grow(index + 1)
         self.state = self.model.reset_state(self.state, index)

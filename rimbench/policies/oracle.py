@@ -20,7 +20,7 @@ class OraclePolicy(Policy):
     def __init__(self, context: PolicyContext):
         self.context = context
 
-    def reset(self, index: int, objectgoal: int) -> None:
+    def reset(self, index: int, objectgoal: int, seed: int | None = None) -> None:
         pass
 
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:

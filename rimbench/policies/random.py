@@ -3,8 +3,9 @@
 Each step: `stop` with probability stop_prob (Habitat's random agent stops about once in 50
 steps), look_up / look_down each with look_prob, otherwise move_forward / turn_left /
 turn_right uniformly (`own_stop=False`, for the evaluation's oracle stop: never `stop`, its
-share spread over the three moves). Every batch slot draws from its own numpy Generator
-seeded with (context.seed, slot), so a run is deterministic per seed whatever the batch size.
+share spread over the three moves). Each episode draws from its own numpy Generator seeded
+at `reset` with the episode's policy seed, so its actions are the same whatever slot,
+worker or resume it runs in.
 
 The module is called `random` (rimbench.policies.random); it does not shadow the standard
 library because Python 3 imports are absolute: `import random` anywhere, this package
@@ -16,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.policies.base import Policy, PolicyContext
+from rimbench.policies.base import Policy, PolicyContext, episode_rng
 from rimbench.tasks.actions import Action
 
 
@@ -37,15 +38,13 @@ class RandomPolicy(Policy):
         self.probs = np.array([stop_prob, move, move, move, look_prob, look_prob])
         self._rngs: dict[int, np.random.Generator] = {}
 
-    def _rng(self, index: int) -> np.random.Generator:
-        if index not in self._rngs:
-            self._rngs[index] = np.random.default_rng([int(self.context.seed), int(index)])
-        return self._rngs[index]
-
-    def reset(self, index: int, objectgoal: int) -> None:
-        self._rng(index)
+    def reset(self, index: int, objectgoal: int, seed: int | None = None) -> None:
+        self._rngs[index] = episode_rng(self.context, index, seed)
 
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         batch = len(observations["objectgoal"])
-        return np.array([self._rng(i).choice(self.actions, p=self.probs) for i in range(batch)],
+        for i in range(batch):
+            if i not in self._rngs:   # act() before reset(): the slot's default stream
+                self.reset(i, 0)
+        return np.array([self._rngs[i].choice(self.actions, p=self.probs) for i in range(batch)],
                         dtype=np.int64)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_bytes
+from rimbench.io import atomic_write_bytes, check_writable
 from rimbench.robots.embodiment import Embodiment
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
@@ -47,6 +47,7 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
 
 def robot_view_sheet(embodiment: Embodiment, camera: CameraSpec, out: Path) -> str:
     """Render the robot's camera (RGB + depth) and a third-person view into one PNG."""
+    check_writable(out, kind="file", what="image")
     world = World(camera.replace(robot=embodiment.name), embodiment=embodiment)
     eye = Renderer(world.model, camera.width, camera.height)
     frame = eye.render(world.data, world.camera_id, depth_range=camera.depth_range,
@@ -84,6 +85,7 @@ def house_map(house, nav, trajectories=None, px_per_cell: int = 2) -> np.ndarray
 def house_sheet(house, embodiment: Embodiment, camera: CameraSpec, out: Path, views: int = 3,
                 seed: int = 0) -> str:
     """Write a PNG: the house's top-down map beside robot-camera views of a few objects."""
+    check_writable(out, kind="file", what="image")
     from rimbench.scenes.house import view_region
 
     nav = house.navmesh(embodiment.radius, embodiment.height)

@@ -29,7 +29,7 @@ from rimbench.scenes.navigability import GeodesicField, segment_is_navigable
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
-from rimbench.tasks.actions import NUM_ACTIONS, Action
+from rimbench.tasks.actions import ACTION_NAMES, NUM_ACTIONS, Action
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
 from rimbench.tasks.episodes import Episode, EpisodeSet, goal_targets
 from rimbench.tasks.expert import ShortestPathFollower, wrap_angle
@@ -192,10 +192,24 @@ class ObjectNavEnv(gym.Env):
         self.measures.reset(self._state(stop=False, collided=False))
         return self._observation(), self._info()
 
+    def _checked_action(self, action) -> Action:
+        """The Action an integer (Python or numpy scalar, or a 0-d array) in the action space
+        stands for; anything else (2.5, "1", 7, True) is refused with the space named."""
+        value = np.asarray(action) if isinstance(action, np.ndarray) else action
+        if isinstance(value, np.ndarray) and value.ndim == 0:
+            value = value[()]
+        ok = (isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+              and self.action_space.contains(int(value)))
+        if not ok:
+            raise RimbenchError(f"action {action!r} ({type(action).__name__}) is not in the action "
+                                f"space {self.action_space}: expected an integer 0-"
+                                f"{self.action_space.n - 1} ({', '.join(ACTION_NAMES)})")
+        return Action(int(value))
+
     def step(self, action):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        action = Action(int(action))
+        action = self._checked_action(action)
         collided = False
         if action == Action.MOVE_FORWARD:
             target = self._position + self.benchmark.forward_step * np.array(

@@ -20,10 +20,12 @@ Output directory layout (`out`):
 - videos/EPISODE.mp4         with video=True, for the same first `plots` episodes: the camera
                   RGB beside the map with the path so far.
 
-Determinism: every episode's env reset is seeded from (seed, episode_id) and the policy is
-built with context.seed = seed; episodes never share state through the env, so per-episode
-results do not depend on `workers`, on the order episodes run in, or on resuming (as long as
-the policy's behaviour in an episode depends only on that episode's observations).
+Determinism: every episode's env reset is seeded from (seed, episode_id), and the policy's
+`reset` is given the episode's own policy seed (rimbench.policies.base.policy_seed, from the
+same pair) for whatever it draws; episodes never share state through the env, so
+per-episode results do not depend on `workers`, on the order episodes run in, or on resuming
+(as long as the policy's behaviour in an episode depends only on that episode's observations
+and that seed).
 
 Oracle stop (oracle_stop=True, `rimbench run --oracle-stop`): a diagnostic, not a policy
 result. The policy's own `stop` is withheld (it is built with own_stop=False, so it must take
@@ -60,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_text
+from rimbench.io import atomic_write_text, check_writable, file_sha256
 from rimbench.tasks.actions import NUM_ACTIONS, Action
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
 from rimbench.tasks.metrics import DEFAULT_KEYS, aggregate
@@ -90,14 +92,6 @@ def episode_seed(seed: int, episode_id: str) -> int:
     """The env reset seed of an episode: a stable 32-bit hash of (seed, episode_id)."""
     digest = hashlib.sha256(f"{int(seed)}/{episode_id}".encode()).digest()
     return int.from_bytes(digest[:4], "little")
-
-
-def file_hash(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _jsonable(value: Any) -> Any:
@@ -552,6 +546,24 @@ def _check_identity(out: Path, old: dict, new: dict, fields) -> None:
             raise _identity_error(out, field, old.get(field), new.get(field))
 
 
+def _check_weights(out: Path, old: dict | None, new: dict) -> None:
+    """Refuse to resume a run with other weights (checkpoint or encoder) than it began with."""
+    if (old or {}) == new:
+        return
+    if old is None:
+        raise RimbenchError(f"{out} was begun before runs recorded their checkpoint's content "
+                            f"hash, so it cannot be resumed with certainty; use another --out")
+    for key in sorted(set(old) | set(new)):
+        if old.get(key) != new.get(key) and key != "checkpoint":
+            raise RimbenchError(f"{out} holds a run of other weights: {key} was "
+                                f"{_short_hash(old.get(key))}, now {_short_hash(new.get(key))}; "
+                                f"use another --out")
+
+
+def _short_hash(value) -> str:
+    return str(value)[:16] if value is not None else "none"
+
+
 def _policy_context(benchmark: Benchmark, camera, num_envs: int, seed: int):
     from rimbench.policies.base import PolicyContext
 
@@ -621,7 +633,7 @@ def evaluate(policy: str, benchmark: str = "objectnav-tiago", split: str = "val"
                          "tilt_angle_deg": bench.tilt_angle_deg, "max_steps": bench.max_steps,
                          "success_distance": bench.success_distance},
                 "split": split, "episode_set_version": episode_set.version,
-                "episode_set_hash": file_hash(episode_path), "episode_file": str(episode_path),
+                "episode_set_hash": file_sha256(episode_path), "episode_file": str(episode_path),
                 "episodes_in_split": len(episode_set.episodes),
                 "policy_spec": str(policy), "policy_kwargs": _jsonable(policy_kwargs),
                 "camera": _jsonable(dataclasses.asdict(camera_spec)), "seed": int(seed),
@@ -629,6 +641,7 @@ def evaluate(policy: str, benchmark: str = "objectnav-tiago", split: str = "val"
     if oracle_stop:   # only when on: run.json files from before the option stay resumable
         run_info["oracle_stop"] = True
     _check_out(out, run_info)   # before creating anything: a foreign directory stays as it is
+    check_writable(out, what="results folder")
     out.mkdir(parents=True, exist_ok=True)
     with _DirectoryLock(out):
         old_info = _check_out(out, run_info)   # again, now that no other run can write here
@@ -692,8 +705,13 @@ def _evaluate_locked(policy, bench, split, camera_spec, episode_set, episode_pat
         context = _policy_context(bench, camera_spec, n_envs, int(seed))
         agent = make_policy(str(policy), context, **policy_kwargs)
         run_info["policy"] = str(getattr(agent, "name", type(agent).__name__))
+        identity = getattr(agent, "identity", None)
+        weights = _jsonable(identity()) if callable(identity) else {}
+        if weights:
+            run_info["weights"] = weights
         if old_info is not None:
             _check_identity(out, old_info, run_info, ("policy",))
+            _check_weights(out, old_info.get("weights"), weights)
             run_info = {**old_info, "policy": old_info.get("policy", run_info["policy"])}
         else:
             atomic_write_text(run_path, json.dumps(run_info, indent=2) + "\n")
@@ -716,6 +734,8 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
                   selected, n_envs, seed, out, results_path, scenes, video_ids, progress,
                   oracle_stop: bool = False) -> None:
     from tqdm import tqdm
+
+    from rimbench.policies.base import policy_seed, reset_policy
 
     needs = frozenset(getattr(agent, "needs", frozenset()))
     semantic, expert, lidar = "semantic" in needs, "expert" in needs, "lidar" in needs
@@ -755,7 +775,8 @@ def _run_episodes(agent, bench, split, camera_spec, episode_set, episode_path, p
             index, episode = queues[slot].popleft()
             s = episode_seed(seed, episode.episode_id)
             obs, info = runner.reset(slot, index, s)
-            agent.reset(slot, int(np.asarray(obs["objectgoal"]).reshape(-1)[0]))
+            reset_policy(agent, slot, int(np.asarray(obs["objectgoal"]).reshape(-1)[0]),
+                         policy_seed(seed, episode.episode_id))
             recorder = None
             if episode.episode_id in video_ids and video_ok[0]:
                 house, nav = scenes.get(episode.scene_id)

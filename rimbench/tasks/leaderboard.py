@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_text
+from rimbench.io import atomic_write_text, check_writable
 from rimbench.tasks.evaluation import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
                                        read_json, summarize)
 
@@ -112,6 +112,7 @@ def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None,
         raise RimbenchError("leaderboard needs at least one result directory")
     if first is not None and (int(first) != first or first < 1):
         raise RimbenchError(f"leaderboard: first={first!r} must be a positive number of episodes")
+    check_writable(out if out is not None else Path.cwd(), what="leaderboard folder")
     entries = [(Path(d), load_summary(d, first)) for d in result_dirs]
     _check_comparable(entries)
     entries.sort(key=lambda e: (-e[1]["overall"]["spl"]["mean"],
@@ -123,8 +124,8 @@ def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None,
         name = str(s.get("policy") or s.get("policy_spec") or "?")
         rows.append({"rank": rank, "policy": name + (" + oracle stop" if s.get("oracle_stop") else ""),
                      "run": directory.name or str(directory), "path": str(directory),
-                     "camera": _camera(s), "seed": s.get("seed"), "episodes": s["episodes"],
-                     "summary": s})
+                     "camera": _camera(s), "weights": _weights(s), "seed": s.get("seed"),
+                     "episodes": s["episodes"], "summary": s})
     first = entries[0][1]
     title = (f"{first['benchmark']} / {first.get('split', '?')}: {first['episodes']} episodes "
              f"(episode set v{first.get('episode_set_version', '?')}, "
@@ -139,6 +140,19 @@ def leaderboard(result_dirs: list[str | Path], out: str | Path | None = None,
     return markdown
 
 
+def _weights(summary: dict) -> str:
+    """The model's content identity: checkpoint sha256 and encoder fingerprint, shortened
+    ('-' for policies without weights, 'unrecorded' for learned runs from before they were
+    recorded)."""
+    weights = summary.get("weights")
+    if not weights:
+        kwargs = summary.get("policy_kwargs") or {}
+        learned = "checkpoint" in kwargs or summary.get("policy") in ("rim", "gru", "episodic")
+        return "unrecorded" if learned else "-"
+    return (f"{str(weights.get('checkpoint_sha256', ''))[:12]}"
+            f"/{str(weights.get('encoder_fingerprint', ''))[:8]}")
+
+
 def _label(row: dict) -> str:
     return f"{row['policy']} ({row['run']})"
 
@@ -146,13 +160,13 @@ def _label(row: dict) -> str:
 def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
     lines = [f"# Leaderboard: {_md(title)}", "",
              "Ranked by SPL, then SR; 95% bootstrap confidence intervals in brackets.", "",
-             "| Rank | Policy | Run | Camera | Episodes | "
+             "| Rank | Policy | Run | Camera | Weights | Episodes | "
              + " | ".join(label for _, label, _ in COLUMNS) + " |",
-             "|---:|---|---|---|---:|" + "---:|" * len(COLUMNS)]
+             "|---:|---|---|---|---|---:|" + "---:|" * len(COLUMNS)]
     for r in rows:
         o = r["summary"]["overall"]
         lines.append(f"| {r['rank']} | {_md(r['policy'])} | {_md(r['run'])} | {_md(r['camera'])} | "
-                     f"{r['episodes']} | "
+                     f"{_md(r['weights'])} | {r['episodes']} | "
                      + " | ".join(_cell(o.get(k), d) for k, _, d in COLUMNS) + " |")
     lines += ["", "## Per category (SR / SPL)", "",
               "| Category | Episodes | " + " | ".join(_md(_label(r)) for r in rows) + " |",
@@ -172,7 +186,8 @@ def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
 
 
 def _csv(rows: list[dict], categories: list[str]) -> str:
-    header = ["rank", "policy", "run", "path", "camera", "seed", "episodes"]
+    header = ["rank", "policy", "run", "path", "camera", "checkpoint_sha256",
+              "encoder_fingerprint", "seed", "episodes"]
     for key, _, _ in COLUMNS:
         name = CSV_NAMES[key]
         header += [name, f"{name}_ci_low", f"{name}_ci_high"]
@@ -183,8 +198,10 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
     writer.writerow(header)
     for r in rows:
         o = r["summary"]["overall"]
-        line = [r["rank"], r["policy"], r["run"], r["path"], r["camera"], r["seed"],
-                r["episodes"]]
+        weights = r["summary"].get("weights") or {}
+        line = [r["rank"], r["policy"], r["run"], r["path"], r["camera"],
+                weights.get("checkpoint_sha256", ""), weights.get("encoder_fingerprint", ""),
+                r["seed"], r["episodes"]]
         for key, _, _ in COLUMNS:
             stat = o.get(key) or {}
             line += [stat.get("mean", ""), stat.get("ci_low", ""), stat.get("ci_high", "")]
@@ -219,13 +236,13 @@ def _html(title: str, rows: list[dict], categories: list[str]) -> str:
              f"<h1>Leaderboard</h1><p>{e(title)}. Ranked by SPL, then SR; 95% bootstrap "
              f"confidence intervals in brackets.</p>",
              "<table><thead><tr><th>Rank</th><th>Policy</th><th>Run</th><th>Camera</th>"
-             "<th>Episodes</th>" + "".join(f"<th>{e(label)}</th>" for _, label, _ in COLUMNS)
+             "<th>Weights</th><th>Episodes</th>" + "".join(f"<th>{e(label)}</th>" for _, label, _ in COLUMNS)
              + "</tr></thead><tbody>"]
     for r in rows:
         o = r["summary"]["overall"]
         parts.append(f'<tr><td class="n">{r["rank"]}</td><td>{e(r["policy"])}</td>'
                      f'<td title="{e(r["path"])}">{e(r["run"])}</td><td>{e(r["camera"])}</td>'
-                     f'<td class="n">{r["episodes"]}</td>'
+                     f'<td>{e(r["weights"])}</td><td class="n">{r["episodes"]}</td>'
                      + "".join(stat_cell(o.get(k), d) for k, _, d in COLUMNS) + "</tr>")
     parts.append("</tbody></table><h2>Per category (SR / SPL)</h2><table><thead><tr>"
                  "<th>Category</th>" + "".join(f"<th>{e(_label(r))}</th>" for r in rows)

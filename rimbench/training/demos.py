@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_bytes, atomic_write_text
+from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
 from rimbench.resources import source_revision
 
 FORMAT = "rimbench-demos-1"
@@ -214,6 +214,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
         raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
     get_benchmark(benchmark)
     make_expert(expert, inside_steps=inside_steps)        # a bad name or option fails before any work
+    check_writable(out, what="demo folder")
     seeds = list(split_seeds(split))
     houses = math.ceil(episodes / per_house)
     if houses > len(seeds):
@@ -370,6 +371,7 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
         raise RimbenchError(f"demos refeature: workers={workers} must be >= 1")
     if source.resolve() == out.resolve():
         raise RimbenchError(f"demos refeature: --out {out} is the source folder; pick a new one")
+    check_writable(out, what="demo folder")
     src = _read_manifest(source)
     if src is None:
         raise RimbenchError(f"{source}: no {MANIFEST} (not a demo folder)")

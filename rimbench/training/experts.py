@@ -347,9 +347,8 @@ class ExploreExpert(Expert):
                                 "with semantic=True")
         fbe = self._make_fbe(env)
         self.goal = int(np.asarray(obs["objectgoal"]).ravel()[0])
-        fbe.reset(0, self.goal)
         episode = env.episode
-        fbe.rng = np.random.default_rng([self.seed, zlib.crc32(
+        fbe.reset(0, self.goal, seed=[self.seed, zlib.crc32(
             f"{episode.scene_id}/{episode.episode_id}".encode())])
         self.slot = fbe.slots[0]
         self.max_steps = int(env.benchmark.max_steps)

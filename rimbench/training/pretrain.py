@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from rimbench.errors import RimbenchError
+from rimbench.io import check_writable
 from rimbench.resources import source_revision
 from rimbench.training.targets import PRESENCE_FRACTION, semantic_targets
 
@@ -517,6 +518,7 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
             raise RimbenchError(f"{name}={value}: must be >= {low}")
     if not lr > 0:
         raise RimbenchError(f"lr={lr}: must be > 0")
+    check_writable(out_path, kind="file", what="encoder file")
     log = log or tqdm.write
     t0 = time.perf_counter()
     if data is None:

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_bytes, atomic_write_text
+from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
 
 
 @dataclass(frozen=True)
@@ -451,6 +451,7 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     # One thread by default: these small matrices gain little from more, and a 2-core machine
     # that also runs workers loses a lot to oversubscribed threads (20x measured here).
     torch.set_num_threads(int(threads or 1))
+    check_writable(out, what="run folder")   # before the demos load, which takes minutes
     demos = demos if isinstance(demos, DemoSet) else DemoSet(demos)
     coefficient = demos.inflection_coefficient()
     if not math.isfinite(coefficient):

@@ -267,3 +267,18 @@ def test_reward_is_habitats_objectnav_reward(episode_file):
     custom.close()
     with pytest.raises(RimbenchError, match="reward"):
         _env(episode_file, reward={"bonus": 1.0})
+
+
+def test_actions_outside_the_space_are_refused_and_change_nothing(episode_file):
+    env = _env(episode_file)
+    env.reset(options={"episode_index": 0})
+    pose = (env._position.copy(), env._yaw, env._steps)
+    for bad in (2.5, "1", 7, -1, True, np.float32(1.0), np.array([1]), None):
+        with pytest.raises(RimbenchError, match="not in the action space Discrete") as info:
+            env.step(bad)
+        assert repr(bad) in str(info.value) and "\n" not in str(info.value)
+    assert np.array_equal(env._position, pose[0]) and env._yaw == pose[1] and env._steps == pose[2]
+    for good in (np.int64(2), np.array(2), np.uint8(2), Action.TURN_LEFT, 2):
+        env.step(good)
+    assert env._steps == pose[2] + 5
+    env.close()
