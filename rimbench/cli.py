@@ -130,16 +130,18 @@ def scenes_generate(split):
 
 
 @scenes.command("show")
-@click.argument("seed", type=int)
+@click.argument("scene")
 @click.option("--robot", "robot_name", default="tiago_dual", show_default=True)
 @camera_options
 @click.option("--views", default=3, show_default=True, help="robot-camera views of objects")
 @click.option("--out", type=click.Path(dir_okay=False), default="map.png", show_default=True)
 @user_errors
-def scenes_show(seed, robot_name, views, out, **camera):
-    """Draw house SEED's top-down map and a few robot-camera views."""
+def scenes_show(scene, robot_name, views, out, **camera):
+    """Draw a house's top-down map and a few robot-camera views.
+
+    SCENE is a procedural house's seed (7) or a scene id (an imported scan's import/NAME-HASH,
+    as `scenes import` prints it)."""
     from rimbench.robots.embodiment import get_embodiment
-    from rimbench.scenes.house import load_house
     from rimbench.sim.views import house_sheet
 
     check_writable(out, kind="file", what="image")   # before the house is built
@@ -148,7 +150,15 @@ def scenes_show(seed, robot_name, views, out, **camera):
     spec = camera_from_options(default, **camera)
     if camera.get("width") is None and camera.get("image_height") is None:
         spec = spec.replace(width=320, height=240)
-    click.echo(house_sheet(load_house(seed), embodiment, spec, Path(out), views=views))
+    click.echo(house_sheet(_house(scene), embodiment, spec, Path(out), views=views))
+
+
+def _house(scene: str):
+    """A house by seed ("7") or by scene id."""
+    from rimbench.scenes.house import load_house
+    from rimbench.tasks.env import house_for_scene
+
+    return load_house(int(scene)) if scene.isdigit() else house_for_scene(scene)
 
 
 @scenes.command("import")
@@ -181,17 +191,28 @@ def episodes():
 @click.option("--split", default="val", show_default=True)
 @click.option("--houses", type=int, default=None, help="only the first N houses of the split")
 @click.option("--per-house", type=int, default=None, help="episodes per house (default: the benchmark's)")
+@click.option("--scene", "scene_ids", multiple=True,
+              help="sample in this scene instead of the split's houses (an imported scan's "
+                   "import/NAME-HASH, or a house seed); repeatable; needs --out")
 @click.option("--out", type=click.Path(dir_okay=False), default=None,
               help="episode file (default: the benchmark's file for the split)")
 @user_errors
-def episodes_generate(benchmark_name, split, houses, per_house, out):
-    """Sample a split's episodes: starts, goals and view points, in Habitat's layout."""
+def episodes_generate(benchmark_name, split, houses, per_house, scene_ids, out):
+    """Sample a split's episodes: starts, goals and view points, in Habitat's layout.
+
+    With --scene, the episodes of an imported scan: evaluate them with
+    `rimbench run --episode-file FILE --split SPLIT`."""
     from rimbench.scenes.splits import split_seeds
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.episodes import generate_episode_set
 
     benchmark = get_benchmark(benchmark_name)
+    if scene_ids and (houses or not out):
+        raise RimbenchError("--scene samples the named scenes into a file of your own: give "
+                            "--out FILE (and no --houses)")
     seeds = list(split_seeds(split))[:houses] if houses else None
+    if scene_ids:
+        seeds = [int(s) if s.isdigit() else s for s in scene_ids]
     path = Path(out) if out else benchmark.episode_file(split)
     if path is None:
         raise RimbenchError(f"benchmark {benchmark.name} has no episode file for split "

@@ -16,6 +16,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -300,12 +301,17 @@ def sample_episodes(house: House, nav: NavigationMesh, goals: dict[str, list[Goa
 
 def generate_episode_set(benchmark, split: str, seeds=None, per_house: int | None = None,
                          progress: bool = True) -> EpisodeSet:
-    """Sample a benchmark split's episodes over its houses (deterministic per house seed)."""
+    """Sample a benchmark split's episodes over its houses (deterministic per house seed).
+
+    `seeds` may also name scenes by id (an imported scan, `import/NAME-HASH`): its sampling
+    seed is then a stable hash of the id, so an imported scene becomes an episode set too.
+    """
     from tqdm import tqdm
 
     from rimbench.robots.embodiment import get_embodiment
     from rimbench.scenes.house import load_house
     from rimbench.scenes.splits import split_seeds
+    from rimbench.tasks.env import house_for_scene
 
     embodiment = get_embodiment(benchmark.robot)
     camera = benchmark.camera()
@@ -314,7 +320,10 @@ def generate_episode_set(benchmark, split: str, seeds=None, per_house: int | Non
     episodes, goals_by_category, hashes = [], {}, {}
     for seed in tqdm(seeds, desc=f"episodes {benchmark.name}/{split}", unit="house",
                      disable=not progress):
-        house = load_house(seed)
+        if isinstance(seed, str):
+            house, seed = house_for_scene(seed), zlib.crc32(seed.encode())
+        else:
+            house = load_house(seed)
         nav = house.navmesh(embodiment.radius, embodiment.height)
         rng = np.random.default_rng([seed, 7919])
         goals = goals_for_house(house, nav, camera.height_m, benchmark.categories,
