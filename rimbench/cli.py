@@ -397,11 +397,18 @@ def demos():
 @click.option("--inside-steps", type=int, default=0, show_default=True,
               help="forward steps the expert walks on inside the success region before it stops "
                    "(while they stay inside), so demo stops are not on the region's edge")
+@click.option("--learner", type=click.Path(dir_okay=False), default=None,
+              help="DAgger: this checkpoint drives and the expert labels every step")
+@click.option("--expert-share", type=float, default=0.0, show_default=True,
+              help="DAgger: share of the learner's free steps run by the expert instead")
+@click.option("--skip-houses", type=int, default=0, show_default=True,
+              help="start at the split's house of this number (DAgger rounds on houses that "
+                   "earlier demos did not use)")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @user_errors
 def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb,
-                  face_goal, inside_steps, out):
+                  face_goal, inside_steps, learner, expert_share, skip_houses, out):
     """Collect expert demonstrations (resumable: re-run the same command to continue)."""
     import shlex
     import sys
@@ -412,7 +419,9 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
                              expert=expert, workers=workers, per_house=per_house, encoder=encoder,
                              seed=seed, perturb=perturb, face_goal=face_goal,
-                             inside_steps=inside_steps, command="rimbench " + shlex.join(sys.argv[1:]))
+                             inside_steps=inside_steps, learner=learner, expert_share=expert_share,
+                             skip_houses=skip_houses,
+                             command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
 
@@ -494,7 +503,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--config", "config_name", default="cpu-small", show_default=True,
               help="training config: cpu-small, paper or tiny")
 @click.option("--demos", "demo_dir", default="demos/objectnav-tiago-train-explore-dart", show_default=True,
-              type=click.Path(file_okay=False))
+              help="demo folder, or several comma-separated (demos and DAgger rounds)")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="run folder (default runs/POLICY-CONFIG)")
 @click.option("--resume", is_flag=True, help="continue the run in --out")

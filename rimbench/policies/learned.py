@@ -123,6 +123,11 @@ class LearnedPolicy(Policy):
             self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
             self.needs = frozenset({"lidar"})
 
+    def executed(self, index: int, action: int) -> None:
+        """Slot `index` ran `action` rather than the one act() chose (a DAgger collector's
+        expert step or overridden stop): the next step's previous-action input is it."""
+        self.prev_action[index] = int(action)
+
     def identity(self) -> dict:
         return {"checkpoint": self.checkpoint, "checkpoint_sha256": self.checkpoint_sha256,
                 "encoder": self.encoder.name, "encoder_fingerprint": self.encoder.fingerprint}

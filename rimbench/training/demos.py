@@ -67,6 +67,10 @@ class DemoConfig:
     perturb: float = 0.0               # DART noise: P(a step runs another action than the expert's)
     face_goal: bool = False            # the expert turns to the goal before its stop (older folders: no)
     inside_steps: int = 0              # forward steps it walks on inside the success region first
+    learner: str = ""                  # DAgger: the checkpoint that drives (its sha256 below)
+    learner_sha256: str = ""
+    expert_share: float = 1.0          # DAgger: P(a free step runs the expert's action)
+    skip_houses: int = 0               # the collection starts at the split's house number this
 
 
 # ----------------------------------------------------------------------------- one house
@@ -106,6 +110,7 @@ def _collect_house(job: _HouseJob) -> dict:
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal,
                          inside_steps=cfg.inside_steps)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
+    driver = _Learner(cfg.learner, context) if cfg.learner else None
     num_categories = len(bench.categories)
     columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided",
                                                 "position", "yaw", "rgb", "depth", "map", "presence",
@@ -129,13 +134,17 @@ def _collect_house(job: _HouseJob) -> dict:
             depths.append(obs["depth"])
             steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
 
-        demo = run_expert_episode(env, expert, index, on_step=record, perturb=cfg.perturb, rng=rng)
+        if driver is not None:
+            driver.reset()
+        demo = run_expert_episode(env, expert, index, on_step=record, perturb=cfg.perturb, rng=rng,
+                                  driver=driver, expert_share=cfg.expert_share)
         records.append({"episode_id": demo["episode_id"], "scene_id": demo["scene_id"],
                         "object_category": demo["object_category"],
                         "objectgoal": bench.categories.index(demo["object_category"]),
                         "success": demo["success"], "spl": demo["spl"],
                         "geodesic_distance": demo["geodesic_distance"], "steps": demo["steps"],
-                        "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"]})
+                        "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"],
+                        **({"driven": True, "false_stops": demo["false_stops"]} if driver else {})})
         rgb_feat, depth_feat = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
         columns["action"] += demo["actions"]
         columns["label"] += demo["labels"]
@@ -180,6 +189,30 @@ def _collect_house(job: _HouseJob) -> dict:
             "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}
 
 
+class _Learner:
+    """A learned policy driving one env for a DAgger collection (batch slot 0)."""
+
+    def __init__(self, checkpoint: str, context):
+        from rimbench.policies.base import make_policy
+        from rimbench.policies.models import read_checkpoint_meta
+
+        kind = read_checkpoint_meta(checkpoint)["kind"]
+        self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
+
+    def reset(self) -> None:
+        self._started = False
+
+    def act(self, obs: dict) -> int:
+        if not self._started:   # the goal id is the observation's (the env's task id)
+            self.policy.reset(0, int(np.asarray(obs["objectgoal"]).ravel()[0]))
+            self._started = True
+        batch = {k: np.asarray(obs[k])[None] for k in ("rgb", "depth", "gps", "compass", "objectgoal")}
+        return int(self.policy.act(batch)[0])
+
+    def executed(self, action: int) -> None:
+        self.policy.executed(0, action)
+
+
 # ----------------------------------------------------------------------------- collection
 
 def _read_manifest(out: Path) -> dict | None:
@@ -198,8 +231,14 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                   expert: str = "explore", workers: int = 1, per_house: int = 10,
                   encoder: str = "small-cnn", seed: int = 0, perturb: float = 0.0,
                   face_goal: bool = True, inside_steps: int = 0, command: str | None = None,
-                  progress: bool = True) -> "DemoSet":
-    """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`."""
+                  progress: bool = True, learner: str | None = None, expert_share: float = 0.0,
+                  skip_houses: int = 0) -> "DemoSet":
+    """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`.
+
+    With `learner` (a checkpoint), a DAgger round: the learner drives and the expert labels
+    (experts.run_expert_episode's driver), with `expert_share` of the free steps run by the
+    expert. `skip_houses` starts at the split's house of that number, so a round can use
+    houses no earlier demos saw."""
     from tqdm import tqdm
 
     from rimbench.policies.encoders import load_encoder
@@ -212,10 +251,23 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                             f"must be >= 1")
     if not 0.0 <= perturb < 1.0:
         raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
+    if not 0.0 <= expert_share <= 1.0:
+        raise RimbenchError(f"demos: expert_share={expert_share} must be in [0, 1]")
+    if learner and perturb > 0:
+        raise RimbenchError("demos: a learner-driven (DAgger) collection takes no --perturb")
+    if skip_houses < 0:
+        raise RimbenchError(f"demos: skip_houses={skip_houses} must be >= 0")
+    learner_sha256 = ""
+    if learner:
+        from rimbench.io import file_sha256
+        from rimbench.policies.models import read_checkpoint_meta
+
+        read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
+        learner_sha256 = file_sha256(learner)
     get_benchmark(benchmark)
     make_expert(expert, inside_steps=inside_steps)        # a bad name or option fails before any work
     check_writable(out, what="demo folder")
-    seeds = list(split_seeds(split))
+    seeds = list(split_seeds(split))[skip_houses:]
     houses = math.ceil(episodes / per_house)
     if houses > len(seeds):
         raise RimbenchError(f"demos: {episodes} episodes at {per_house} per house need {houses} houses; "
@@ -223,7 +275,10 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     enc = load_encoder(encoder)
     config = DemoConfig(benchmark=benchmark, split=split, expert=expert, per_house=per_house,
                         encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed, perturb=perturb,
-                        face_goal=bool(face_goal), inside_steps=int(inside_steps))
+                        face_goal=bool(face_goal), inside_steps=int(inside_steps),
+                        learner=str(learner or ""), learner_sha256=learner_sha256,
+                        expert_share=float(expert_share) if learner else 1.0,
+                        skip_houses=int(skip_houses))
     out = Path(out)
     manifest = _read_manifest(out)
     # keys added later (perturb, face_goal, inside_steps) read as their defaults in older manifests
@@ -442,21 +497,48 @@ class DemoEpisode:
         """Indices of the steps a policy trains on (collided steps removed)."""
         return np.flatnonzero(~self.collided)
 
+    @property
+    def trained(self) -> bool:
+        """Trained on: a successful demo, or any learner-driven (DAgger) one, whose labels are
+        the expert's at every state the learner reached, whether or not it got there."""
+        return self.meta["success"] > 0 or bool(self.meta.get("driven"))
+
 
 class DemoSet:
-    """A demo folder loaded into memory (features stay float16 until batched)."""
+    """A demo folder loaded into memory (features stay float16 until batched).
+
+    Several folders (a list, or "A,B" comma-separated: the expert's demos and DAgger rounds)
+    load as one set; they must share benchmark, encoder and map targets. `manifest` and
+    `config` are the first folder's; `manifest["sources"]` lists every folder's config."""
 
     def __init__(self, out):
-        self.root = Path(out)
-        manifest = _read_manifest(self.root)
-        if manifest is None:
-            raise RimbenchError(f"{self.root}: no {MANIFEST} (not a demo folder; collect with "
-                                f"`rimbench demos collect --out {self.root}`)")
-        self.manifest = manifest
-        self.config = DemoConfig(**manifest["config"])
+        folders = [Path(p) for p in (out.split(",") if isinstance(out, str) else
+                                     out if isinstance(out, (list, tuple)) else [out])]
+        self.root = folders[0] if len(folders) == 1 else Path(",".join(map(str, folders)))
+        self.folders = folders
         self.episodes: list[DemoEpisode] = []
+        for k, folder in enumerate(folders):
+            manifest = _read_manifest(folder)
+            if manifest is None:
+                raise RimbenchError(f"{folder}: no {MANIFEST} (not a demo folder; collect with "
+                                    f"`rimbench demos collect --out {folder}`)")
+            config = DemoConfig(**manifest["config"])
+            if k == 0:
+                self.manifest, self.config = dict(manifest), config
+                self.manifest["sources"] = []
+                if len(folders) > 1:
+                    self.manifest.pop("stats", None)   # the first folder's: recomputed for all
+            shared = ("benchmark", "encoder_fingerprint", "map_cells", "map_cell_m")
+            differ = [f for f in shared if getattr(config, f) != getattr(self.config, f)]
+            if differ:
+                raise RimbenchError(f"{folder}: demos with another {', '.join(differ)} than "
+                                    f"{folders[0]}; they cannot train one model")
+            self.manifest["sources"].append({"demos": str(folder), "config": manifest["config"]})
+            self._load_shards(folder, manifest)
+
+    def _load_shards(self, root: Path, manifest: dict) -> None:
         for shard in manifest["shards"]:
-            path = self.root / "shards" / shard["shard"]
+            path = root / "shards" / shard["shard"]
             try:
                 with np.load(path) as z:
                     data = {k: z[k] for k in z.files}
@@ -482,8 +564,8 @@ class DemoSet:
         return self.episodes[0].area.shape[1] if self.episodes else 21
 
     def training_actions(self) -> list[np.ndarray]:
-        """The training targets (the expert's labels) of each successful demo."""
-        return [ep.label[ep.keep()] for ep in self.episodes if ep.meta["success"] > 0]
+        """The training targets (the expert's labels) of each demo trained on."""
+        return [ep.label[ep.keep()] for ep in self.episodes if ep.trained]
 
     def stats(self) -> dict:
         """Counts, success, path statistics and the inflection coefficient of the set."""
@@ -505,7 +587,8 @@ class DemoSet:
                 "mean_steps": steps / max(1, len(eps)),
                 "path_over_geodesic": float(np.mean(ratio)) if ratio else float("nan"),
                 "inflection_coefficient": round(float(coefficient), 4),
-                "size_mb": round(sum(p.stat().st_size for p in (self.root / "shards").glob("*.npz")) / 2 ** 20, 2)}
+                "size_mb": round(sum(p.stat().st_size for f in self.folders
+                                     for p in (f / "shards").glob("*.npz")) / 2 ** 20, 2)}
 
     def inflection_coefficient(self) -> float:
         return float(self.stats()["inflection_coefficient"])

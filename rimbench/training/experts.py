@@ -486,6 +486,9 @@ class ExploreExpert(Expert):
             if reason is not None:
                 return self._follow(env, obs, reason)
             self._update_rooms(env)
+            # the tilt the frame was taken at: FBE never looks up or down, but a learner
+            # driving (DAgger) may have
+            self.slot.tilt_deg = float(env.world.camera_tilt_deg())
             batch = {k: np.asarray(v)[None] for k, v in obs.items()}
             action = int(self.fbe.act(batch)[0])
             # A forward move the navmesh says is blocked is not taken: FBE sees the same frame
@@ -528,7 +531,8 @@ PERTURBATIONS = (int(Action.MOVE_FORWARD), int(Action.TURN_LEFT), int(Action.TUR
 def run_expert_episode(env, expert: Expert, episode_index: int,
                        on_step: Callable[[dict, dict, int, dict], None] | None = None,
                        seed: int | None = None, perturb: float = 0.0,
-                       rng: np.random.Generator | None = None) -> dict:
+                       rng: np.random.Generator | None = None, driver=None,
+                       expert_share: float = 1.0) -> dict:
     """Run one episode of `env` (episode `episode_index` of its set) with `expert`.
 
     on_step(obs, obs_info, action, info) is called after each step: obs is the observation the
@@ -542,6 +546,14 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
     expert's own choices, the training targets: a policy then also learns how the expert
     recovers from states off its path. Returns the per step lists and the outcome (module
     docstring).
+
+    driver (DAgger, Ross et al. 2011): a learner with ``act(obs) -> int`` and
+    ``executed(action)``, shown every observation. Outside the expert's look-arounds, facing
+    and walking inside, each step runs the learner's action, except with probability
+    `expert_share` (drawn from `rng`) the expert's; the expert still labels every step from
+    its own map of the trajectory driven. A learner's `stop` where the expert would not stop
+    is not executed (the episode would end): the expert's action runs instead, and the step
+    is a labelled negative (``false_stops`` counts them).
     """
     obs, info = env.reset(seed=seed, options={"episode_index": int(episode_index)})
     expert.reset(env, obs)
@@ -552,15 +564,26 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
            "geodesic_distance": float(episode.info.get("geodesic_distance", info["distance_to_goal"])),
            "actions": [], "labels": [], "positions": [], "yaws": [], "collided": [], "modes": [],
            "act_seconds": []}
-    if perturb > 0 and rng is None:
-        raise ValueError("run_expert_episode: perturb > 0 needs an rng")
+    if (perturb > 0 or driver is not None) and rng is None:
+        raise ValueError("run_expert_episode: perturb > 0 or a driver needs an rng")
+    out["false_stops"] = 0
     while True:
         x, y, yaw = env.pose
         t0 = time.perf_counter()
         label = action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
-        if (perturb > 0 and action != Action.STOP and expert.mode not in ("look", "face", "inside")
-                and rng.random() < perturb):
+        free = expert.mode not in ("look", "face", "inside")
+        if driver is not None:
+            wanted = int(driver.act(obs))
+            if free and rng.random() >= expert_share:
+                if wanted == Action.STOP and label != Action.STOP:
+                    out["false_stops"] += 1
+                else:
+                    action = wanted
+            driver.executed(action)
+            if action != label:
+                expert.executed(action)
+        elif (perturb > 0 and action != Action.STOP and free and rng.random() < perturb):
             action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
             expert.executed(action)
         out["labels"].append(label)

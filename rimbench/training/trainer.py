@@ -2,7 +2,8 @@
 
 `train(policy, demos, out, config="cpu-small", ...)`:
 
-- Data: the successful demonstrations of `demos` (rimbench.training.demos.DemoSet), collided
+- Data: the successful demonstrations of `demos` (rimbench.training.demos.DemoSet; several
+  folders, e.g. demos and DAgger rounds, train as one), and every learner-driven one, collided
   steps removed; 5% of the houses (at least one) are held out for the validation loss.
 - Truncated BPTT: a batch of `batch` episodes (similar lengths, to pad little) is cut into
   consecutive windows of `window` steps; each window is one optimiser step, and the memory
@@ -112,7 +113,7 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
     out = []
     for ep in demos.episodes:
-        if ep.meta["success"] <= 0:
+        if not ep.trained:
             continue
         keep = ep.keep()
         if keep.size == 0:

@@ -641,3 +641,30 @@ def test_blind_handovers_are_found_from_the_frames_and_masked_or_dropped(demo_di
     assert (dropped[0].action == kept[1].action).all()
     with pytest.raises(RimbenchError, match="blind"):
         training_sequences(demos, coefficient, 6, with_map=False, blind="hide")
+
+
+def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpoints, encoder_file,
+                                                               tmp_path):
+    from rimbench.training.trainer import training_sequences
+
+    out = tmp_path / "dagger"
+    rounds = collect_demos(out, benchmark=BENCH, split="val", episodes=2, per_house=2,
+                           expert="explore", encoder=encoder_file, progress=False,
+                           learner=str(checkpoints["gru"]), expert_share=0.0, skip_houses=1)
+    assert rounds.config.learner == str(checkpoints["gru"]) and len(rounds.config.learner_sha256) == 64
+    assert {e.meta["scene_id"] for e in rounds.episodes}.isdisjoint(
+        {e.meta["scene_id"] for e in DemoSet(demo_dir).episodes})     # skip_houses: another house
+    for ep in rounds.episodes:
+        assert ep.meta["driven"] and ep.trained
+        executed_stop = ep.action == int(Action.STOP)
+        assert (ep.label[executed_stop] == int(Action.STOP)).all()   # a false stop never runs
+        assert (ep.label != ep.action).any()                          # the learner drove
+    both = DemoSet(f"{demo_dir},{out}")
+    assert len(both) == len(DemoSet(demo_dir)) + len(rounds)
+    assert len(both.manifest["sources"]) == 2
+    seqs = training_sequences(both, 2.0, 6, with_map=False)
+    assert len(seqs) == len(both)        # failed learner-driven episodes train too
+    with pytest.raises(RimbenchError, match="no --perturb"):
+        collect_demos(tmp_path / "bad", benchmark=BENCH, split="val", episodes=2, per_house=2,
+                      encoder=encoder_file, learner=str(checkpoints["gru"]), perturb=0.2,
+                      progress=False)
