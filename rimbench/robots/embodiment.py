@@ -7,10 +7,12 @@ robot's dimensions themselves live only in its URDF.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from dm_control import mjcf
 
@@ -18,6 +20,9 @@ from rimbench.errors import RimbenchError
 from rimbench.resources import data_path
 from rimbench.robots.mjcf_builder import build_mjcf
 from rimbench.robots.urdf import RobotDescription, load_urdf
+
+if TYPE_CHECKING:
+    from rimbench.sim.camera import CameraSpec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -97,6 +102,18 @@ class Embodiment:
                 raise RimbenchError(f"{self.urdf_path}: keyframe '{key}' names unknown joints "
                                     f"{', '.join(unknown)}")
         return description
+
+    def carry_camera(self, camera: CameraSpec) -> CameraSpec:
+        """A camera preset written for another robot, as this one carries it.
+
+        The optics stay; the preset's height stays only on a robot with a height joint to
+        reach it by. Without one the camera sits where the mount holds it (height_m None), so
+        a third-party robot is not refused the Habitat preset's 0.88 m. A height asked for
+        afterwards is still checked against what the robot reaches (World.place_camera).
+        """
+        if camera.robot == self.name or self.height_joint is not None:
+            return camera
+        return dataclasses.replace(camera, robot=self.name, height_m=None)
 
     def build_mjcf(self) -> mjcf.RootElement:
         """The robot model with its lidar rays (rangefinder sites along each ray)."""

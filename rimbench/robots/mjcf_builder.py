@@ -7,7 +7,9 @@ position actuator and every continuous joint with an effort limit a velocity act
 (wheels; continuous joints without one are passive, like caster swivels), named after their
 joint. A mobile robot's root body gets the planar base joints base_x, base_y, base_yaw
 plus a vertical base_z slide, so that gravity presses its wheels on the floor and a
-differential drive moves it through wheel friction.
+differential drive moves it through wheel friction. The root body is raised or lowered so
+that the lowest collision geometry, with every joint at zero, rests on the floor (z = 0):
+a URDF's root frame is often the base's centre, not its footprint.
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ DEFAULT_RGBA = (0.7, 0.7, 0.7, 1.0)
 # gravity sags a TIAGo arm by under a degree, soft enough for a 2 ms step.
 FULL_EFFORT_ERROR = 0.02
 DEFAULT_EFFORT = 100.0
+# A robot whose lowest collision point is this close to the floor stays where its URDF puts it
+# (the shipped robots do, and their models must not move by a rounding error).
+FLOOR_TOLERANCE = 1e-3
 
 
 def _pose(matrix: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +92,36 @@ def _add_geom(body, root, description: RobotDescription, element, kind: str, ind
     body.add("geom", **attrs)
 
 
+def lowest_collision_z(root: mjcf.RootElement, description: RobotDescription) -> float:
+    """World z of the lowest point of the robot's collision geometry, every joint at zero."""
+    try:
+        model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    except ValueError as exc:
+        raise RimbenchError(f"{description.path}: MuJoCo could not compile the robot: "
+                            f"{' '.join(str(exc).split())}") from None
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    lowest = np.inf
+    for geom in np.flatnonzero(model.geom_contype == ROBOT_CONTYPE):
+        # Row 2 of the geom's rotation: the world z of each of its local axes.
+        up = data.geom_xmat[geom].reshape(3, 3)[2]
+        size = model.geom_size[geom]
+        kind = model.geom_type[geom]
+        if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            depth = size[0]
+        elif kind == mujoco.mjtGeom.mjGEOM_BOX:
+            depth = np.abs(up) @ size
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            depth = abs(up[2]) * size[1] + size[0] * np.sqrt(max(0.0, 1.0 - up[2] ** 2))
+        else:  # a mesh (the builder makes no other kind): its vertices are in the geom frame,
+            # and it collides as their convex hull
+            mesh = model.geom_dataid[geom]
+            start = model.mesh_vertadr[mesh]
+            depth = -(model.mesh_vert[start:start + model.mesh_vertnum[mesh]] @ up).min()
+        lowest = min(lowest, data.geom_xpos[geom][2] - depth)
+    return float(lowest) if np.isfinite(lowest) else 0.0
+
+
 def build_mjcf(description: RobotDescription, mobile_base: bool = True) -> mjcf.RootElement:
     """The robot as an mjcf model: bodies, joints, geoms, inertials and actuators."""
     root = mjcf.RootElement(model=description.name)
@@ -137,6 +172,9 @@ def build_mjcf(description: RobotDescription, mobile_base: bool = True) -> mjcf.
             add_link(body, child_joint.child, child_joint)
 
     add_link(root.worldbody, description.root_link, None)
+    lowest = lowest_collision_z(root, description)
+    if abs(lowest) > FLOOR_TOLERANCE:
+        root.find("body", description.root_link).pos = [0.0, 0.0, -lowest]
 
     for joint in description.urdf.robot.joints:
         if joint.type == "fixed":

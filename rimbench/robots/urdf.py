@@ -1,8 +1,9 @@
 """Load and check a URDF robot description.
 
 yourdfpy parses the model; before that we walk the XML ourselves so that a malformed file,
-an unknown joint type, a kinematic loop or a missing mesh is reported on one line naming
-the file, the line and the element, instead of a traceback from deep inside a parser.
+a xacro file not yet expanded, a bad number, an unknown joint type, a kinematic loop or a
+missing mesh is reported on one line naming the file, the line and the element, instead of
+a traceback from deep inside a parser (which knows no line numbers).
 """
 
 from __future__ import annotations
@@ -23,6 +24,33 @@ SUPPORTED_JOINT_TYPES = ("revolute", "continuous", "prismatic", "fixed")
 # Valid URDF joint types that the builder cannot express as one MuJoCo joint.
 UNSUPPORTED_JOINT_TYPES = ("floating", "planar")
 MESH_EXTENSIONS = (".stl", ".obj", ".dae", ".ply", ".glb", ".gltf")
+# Numeric attributes of the URDF elements yourdfpy reads, with the least count of numbers
+# each holds. Extra numbers pass: yourdfpy and pybullet ignore them, and published files
+# have them (rpy="r p y 0"). Numbers split at whitespace and commas (yourdfpy allows commas
+# in sizes and scales).
+NUMERIC_ATTRIBUTES = {
+    "origin": {"xyz": 3, "rpy": 3},
+    "axis": {"xyz": 3},
+    "limit": {"lower": 1, "upper": 1, "effort": 1, "velocity": 1},
+    "dynamics": {"damping": 1, "friction": 1},
+    "safety_controller": {"soft_lower_limit": 1, "soft_upper_limit": 1, "k_position": 1,
+                          "k_velocity": 1},
+    "calibration": {"rising": 1, "falling": 1},
+    "mimic": {"multiplier": 1, "offset": 1},
+    "mass": {"value": 1},
+    "inertia": {name: 1 for name in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")},
+    "box": {"size": 3},
+    "cylinder": {"radius": 1, "length": 1},
+    "sphere": {"radius": 1},
+    "mesh": {"scale": 1},
+    "color": {"rgba": 4},
+}
+# A mesh scale is one factor or one per axis: yourdfpy keeps every number it is given.
+MESH_SCALE_COUNTS = (1, 3)
+# Attributes without which yourdfpy fails (with a bare KeyError).
+REQUIRED_ATTRIBUTES = {"box": ("size",), "cylinder": ("radius", "length"), "sphere": ("radius",)}
+GEOMETRY_TAGS = ("box", "cylinder", "sphere", "mesh")
+XACRO_MARKS = ("$(", "${")
 
 
 @dataclass
@@ -87,6 +115,62 @@ def resolve_mesh_path(filename: str, urdf_dir: Path, package_dirs: dict[str, Pat
     return path if path.is_absolute() else urdf_dir / path
 
 
+def _xacro_hint(path: Path) -> str:
+    stem = path.name.removesuffix(".xacro").removesuffix(".urdf")
+    return f"run xacro first (xacro {stem}.urdf.xacro > {stem}.urdf)"
+
+
+def _count_numbers(value: str) -> int | None:
+    """How many numbers a numeric attribute holds, or None if one of them is not a number."""
+    words = value.replace(",", " ").split()
+    try:
+        for word in words:
+            float(word)
+    except ValueError:
+        return None
+    return len(words)
+
+
+def _check_xacro(robot, path: Path) -> None:
+    """A xacro file, or one half expanded, fails later in confusing ways: say so first."""
+    for element in robot.iter(etree.Element):  # elements only: comments may mention $(arg)
+        where = f"{path}:{element.sourceline}"
+        qname = etree.QName(element)
+        if "xacro" in (qname.namespace or ""):
+            raise RimbenchError(f"{where}: <xacro:{qname.localname}> is xacro, not URDF: "
+                                f"{_xacro_hint(path)}")
+        for attribute, value in element.attrib.items():
+            if any(mark in value for mark in XACRO_MARKS):
+                raise RimbenchError(f"{where}: <{qname.localname} {attribute}='{value}'>: "
+                                    f"unexpanded xacro expression: {_xacro_hint(path)}")
+
+
+def _check_values(robot, path: Path) -> None:
+    """Geometry and numbers that yourdfpy would reject without naming a line."""
+    for geometry in robot.iterfind("link/*/geometry"):
+        shapes = [child.tag for child in geometry.iterchildren(etree.Element)]
+        if not shapes or shapes[0] not in GEOMETRY_TAGS:
+            found = f"<{shapes[0]}>" if shapes else "nothing"
+            raise RimbenchError(f"{path}:{geometry.sourceline}: <geometry> holds {found}; "
+                                f"expected one of {', '.join(GEOMETRY_TAGS)}")
+    for top in robot.iterchildren("link", "joint", "material"):
+        for element in top.iter(*NUMERIC_ATTRIBUTES):
+            where = f"{path}:{element.sourceline}: <{element.tag}>"
+            for attribute in REQUIRED_ATTRIBUTES.get(element.tag, ()):
+                if element.get(attribute) is None:
+                    raise RimbenchError(f"{where} has no {attribute}=...")
+            for attribute, least in NUMERIC_ATTRIBUTES[element.tag].items():
+                value = element.get(attribute)
+                if value is None:
+                    continue
+                count = _count_numbers(value)
+                if count is None or count < least:
+                    raise RimbenchError(f"{where} {attribute}='{value}': expected {least} "
+                                        f"number{'' if least == 1 else 's'}")
+                if element.tag == "mesh" and count not in MESH_SCALE_COUNTS:
+                    raise RimbenchError(f"{where} scale='{value}': expected 1 or 3 numbers")
+
+
 def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike] | None = None
               ) -> RobotDescription:
     """Parse and validate a URDF file; every problem is a RimbenchError naming file and element."""
@@ -97,11 +181,14 @@ def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike
     try:
         tree = etree.parse(str(path))
     except etree.XMLSyntaxError as exc:
-        raise RimbenchError(f"{path}:{exc.lineno}: malformed URDF: {exc.msg}") from None
+        # An undeclared xacro: prefix is an XML namespace error.
+        hint = f"; {_xacro_hint(path)}" if "xacro" in exc.msg else ""
+        raise RimbenchError(f"{path}:{exc.lineno}: malformed URDF: {exc.msg}{hint}") from None
     robot = tree.getroot()
     if robot.tag != "robot":
         raise RimbenchError(f"{path}:{robot.sourceline}: malformed URDF: root element is "
                             f"<{robot.tag}>, expected <robot>")
+    _check_xacro(robot, path)
 
     def where(element) -> str:
         return f"{path}:{element.sourceline}"
@@ -184,6 +271,7 @@ def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike
                                         f"'{filename}' not found (looked for {resolved})")
                 mesh_files[filename] = resolved
 
+    _check_values(robot, path)
     try:
         model = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
                                    filename_handler=lambda fname: str(mesh_files.get(fname, fname)))

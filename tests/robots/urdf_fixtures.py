@@ -104,3 +104,79 @@ def rover_embodiment(root: Path) -> Path:
     toml.write_text('name = "rover"\nurdf = "rover.urdf"\nradius = 0.25\nheight = 0.7\n'
                     'camera_mount = "camera_link"\nheight_joint = "mast_joint"\n')
     return toml
+
+
+# A droid in pybullet's r2d2 style: the root frame is the body's centre, legs hang 0.42 m
+# below it to feet (STL meshes) on wheels, there is no height joint and the camera is on a
+# head that swivels.
+DROID_URDF = """<?xml version="1.0"?>
+<robot name="droid">
+  <link name="body">
+    <inertial><mass value="10"/><inertia ixx="0.3" ixy="0" ixz="0" iyy="0.3" iyz="0" izz="0.2"/></inertial>
+    <visual><geometry><cylinder radius="0.15" length="0.5"/></geometry></visual>
+    <collision><geometry><cylinder radius="0.15" length="0.5"/></geometry></collision>
+  </link>
+  {legs}
+  <link name="head">
+    <inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><sphere radius="0.13"/></geometry></collision>
+  </link>
+  <joint name="head_swivel" type="continuous">
+    <parent link="body"/><child link="head"/><origin xyz="0 0 0.25"/><axis xyz="0 0 1"/>
+  </joint>
+  <link name="eye"/>
+  <joint name="eye_joint" type="fixed">
+    <parent link="head"/><child link="eye"/><origin xyz="0.1 0 0.05"/>
+  </joint>
+</robot>
+"""
+
+DROID_LEG = """
+  <link name="{side}_leg">
+    <inertial><origin xyz="0 0 -0.25"/><mass value="2"/>
+      <inertia ixx="0.04" ixy="0" ixz="0" iyy="0.04" iyz="0" izz="0.01"/></inertial>
+    <collision><origin xyz="0 0 -0.25" rpy="0 1.5707963 0"/><geometry><box size="0.5 0.1 0.08"/></geometry></collision>
+  </link>
+  <joint name="{side}_hip" type="fixed">
+    <parent link="body"/><child link="{side}_leg"/><origin xyz="{x} 0 0.2"/>
+  </joint>
+  <link name="{side}_foot">
+    <inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial>
+    <collision><geometry><mesh filename="foot.stl"/></geometry></collision>
+  </link>
+  <joint name="{side}_ankle" type="fixed">
+    <parent link="{side}_leg"/><child link="{side}_foot"/><origin xyz="0 0 -0.55"/>
+  </joint>
+  {wheels}
+"""
+
+DROID_WHEEL = """
+  <link name="{side}_{end}_wheel">
+    <inertial><mass value="0.2"/><inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial>
+    <collision><geometry><cylinder radius="0.03" length="0.05"/></geometry></collision>
+  </link>
+  <joint name="{side}_{end}_wheel_joint" type="continuous">
+    <parent link="{side}_foot"/><child link="{side}_{end}_wheel"/>
+    <origin xyz="0 {y} -0.04" rpy="0 1.5707963 0"/><axis xyz="0 0 1"/>
+  </joint>
+"""
+
+# Wheel axles 0.2 + 0.55 + 0.04 m below the body's centre, wheel radius 0.03 m.
+DROID_LOWEST = -0.42
+DROID_EYE_HEIGHT = 0.25 + 0.05 - DROID_LOWEST
+
+
+def write_droid(root: Path) -> Path:
+    """The droid's URDF, its foot mesh and an embodiment.toml without a height joint."""
+    root.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.box((0.1, 0.3, 0.06)).export(root / "foot.stl")
+    legs = ""
+    for side, x in (("left", 0.18), ("right", -0.18)):
+        wheels = "".join(DROID_WHEEL.format(side=side, end=end, y=y)
+                         for end, y in (("front", 0.1), ("back", -0.1)))
+        legs += DROID_LEG.format(side=side, x=x, wheels=wheels)
+    (root / "droid.urdf").write_text(DROID_URDF.replace("{legs}", legs))
+    toml = root / "embodiment.toml"
+    toml.write_text('name = "droid"\nurdf = "droid.urdf"\nradius = 0.3\nheight = 1.0\n'
+                    'camera_mount = "eye"\n')
+    return toml
