@@ -35,10 +35,13 @@ def camera_options(function):
 
 def camera_from_options(default_preset: str, camera_preset=None, width=None, image_height=None,
                         hfov=None, vfov=None, camera_height=None, tilt=None, mount=None,
-                        depth_min=None, depth_max=None, depth_noise=None):
+                        depth_min=None, depth_max=None, depth_noise=None, embodiment=None):
     from rimbench.sim.camera import camera_preset as get_preset
 
     spec = get_preset(camera_preset or default_preset)
+    if embodiment is not None:
+        # a preset for another robot keeps its height only where a height joint can reach it
+        spec = embodiment.carry_camera(spec)
     depth_range = None
     if depth_min is not None or depth_max is not None:
         depth_range = (depth_min if depth_min is not None else spec.depth_range[0],
@@ -95,7 +98,7 @@ def robot_show(name, out, **camera):
 
     embodiment = get_embodiment(name)
     default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
-    spec = camera_from_options(default, **camera)
+    spec = camera_from_options(default, embodiment=embodiment, **camera)
     summary = robot_view_sheet(embodiment, spec, Path(out))
     click.echo(summary)
 
@@ -147,7 +150,7 @@ def scenes_show(scene, robot_name, views, out, **camera):
     check_writable(out, kind="file", what="image")   # before the house is built
     embodiment = get_embodiment(robot_name)
     default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
-    spec = camera_from_options(default, **camera)
+    spec = camera_from_options(default, embodiment=embodiment, **camera)
     if camera.get("width") is None and camera.get("image_height") is None:
         spec = spec.replace(width=320, height=240)
     click.echo(house_sheet(_house(scene), embodiment, spec, Path(out), views=views))

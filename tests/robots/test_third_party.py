@@ -148,6 +148,18 @@ def test_robot_without_height_joint_carries_the_habitat_preset_at_its_mount(tmp_
     assert world.camera_pose()[0][2] == pytest.approx(DROID_EYE_HEIGHT, abs=1e-6)
 
 
+def test_robot_show_renders_a_robot_without_height_joint(tmp_path):
+    from click.testing import CliRunner
+
+    from rimbench.cli import main
+
+    out = tmp_path / "view.png"
+    result = CliRunner().invoke(main, ["robot", "show", str(write_droid(tmp_path)), "--width", "32",
+                                       "--height", "24", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.stat().st_size > 1000
+
+
 def test_unreachable_explicit_height_is_one_line(tmp_path):
     message = (r"camera height 1\.5 m is not reachable: droid has no height joint and its "
                r"camera sits at 0\.720 m")
