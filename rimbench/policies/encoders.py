@@ -400,7 +400,10 @@ def _read_bytes(path, what: str) -> bytes:
 
 
 def _load_safetensors(raw: bytes, path, what: str) -> tuple[dict, dict[str, torch.Tensor]]:
-    header = _safetensors_header(raw)
+    try:
+        header = _safetensors_header(raw)
+    except RecursionError:   # a header nested deeper than json can parse: not a real one
+        header = None
     if header is None:
         if _looks_like_safetensors_prefix(raw):
             raise RimbenchError(f"{what} {path}: truncated or corrupt safetensors file")

@@ -608,9 +608,23 @@ def _read_checkpoint(path) -> tuple[dict, dict]:
                                 f"({type(exc).__name__})") from None
     try:
         meta = json.loads(meta_json)
-        assert meta.get("format") == "rimbench-model-1"
-    except Exception:   # noqa: BLE001
-        raise RimbenchError(f"checkpoint {path}: missing or bad rimbench metadata") from None
+    except (TypeError, ValueError):   # TypeError: no metadata entry at all
+        meta = None
+    if not isinstance(meta, dict) or meta.get("format") != "rimbench-model-1":
+        raise RimbenchError(f"checkpoint {path}: missing or bad rimbench metadata")
+    # what load_checkpoint builds the model from, checked here so that a damaged field is
+    # an error naming this file rather than a traceback (or an unnamed one) later
+    if not isinstance(meta.get("kind"), str) or meta["kind"] not in model_kinds():
+        raise RimbenchError(f"checkpoint {path}: unknown model kind {meta.get('kind')!r}")
+    if not isinstance(meta.get("config"), dict) or not isinstance(meta.get("extra", {}), dict):
+        raise RimbenchError(f"checkpoint {path}: bad rimbench metadata (config or extra is not "
+                            f"an object)")
+    try:
+        ModelConfig.from_dict(meta["config"])
+    except RimbenchError as exc:
+        raise RimbenchError(f"checkpoint {path}: {exc}") from None
+    except (TypeError, ValueError) as exc:   # a value of the wrong type
+        raise RimbenchError(f"checkpoint {path}: bad model config ({exc})") from None
     return meta, state
 
 

@@ -129,42 +129,81 @@ class EpisodeSet:
     def load(cls, path: str | Path) -> "EpisodeSet":
         path = Path(path)
         try:
-            data = json.loads(gzip.decompress(path.read_bytes()))
+            raw = path.read_bytes()
         except FileNotFoundError:
             raise RimbenchError(f"{path}: episode file not found") from None
-        except (OSError, EOFError, ValueError) as exc:
+        except OSError as exc:
+            raise RimbenchError(f"{path}: cannot read the episode file ({exc.strerror or exc})") from None
+        try:
+            data = json.loads(gzip.decompress(raw))
+        # zlib.error: a damaged deflate stream; RecursionError: absurdly deep JSON nesting
+        except (OSError, EOFError, ValueError, zlib.error, RecursionError) as exc:
             raise RimbenchError(f"{path}: corrupt episode file ({type(exc).__name__}: {exc})") from None
         try:
             if data["version"] != FORMAT_VERSION:
                 raise RimbenchError(f"{path}: episode format version {data['version']!r}, this "
                                     f"rimbench reads version {FORMAT_VERSION!r}")
-            goals = {k: [Goal(object_id=g["object_id"], object_category=g["object_category"],
-                              position=tuple(g["position"]), room_id=g["room_id"],
-                              room_name=g["room_name"],
-                              view_points=tuple(ViewPoint(tuple(v["agent_state"]["position"]),
-                                                          tuple(v["agent_state"]["rotation"]),
-                                                          v["iou"]) for v in g["view_points"]))
-                         for g in v] for k, v in data["goals_by_category"].items()}
-            episodes = [Episode(episode_id=e["episode_id"], scene_id=e["scene_id"],
-                                start_position=tuple(e["start_position"]),
-                                start_rotation=tuple(e["start_rotation"]),
-                                object_category=e["object_category"], info=e["info"],
-                                shortest_paths=e.get("shortest_paths")) for e in data["episodes"]]
+            goals = {k: [_goal(g) for g in _typed(v, list, k)]
+                     for k, v in _typed(data["goals_by_category"], dict, "goals_by_category").items()}
+            episodes = [_episode(e) for e in _typed(data["episodes"], list, "episodes")]
             episode_set = cls(benchmark=data["benchmark"], split=data["split"], episodes=episodes,
-                              goals_by_category=goals, scene_hashes=data["scene_hashes"],
+                              goals_by_category=goals,
+                              scene_hashes=_typed(data["scene_hashes"], dict, "scene_hashes"),
                               category_to_task_category_id=data["category_to_task_category_id"],
                               version=data["version"])
-        except (KeyError, TypeError, IndexError) as exc:
+        except (KeyError, TypeError, IndexError, ValueError) as exc:
             raise RimbenchError(f"{path}: corrupt episode file (missing or bad field {exc})") from None
+        seen: set = set()
         for episode in episodes:
             if f"{episode.scene_id}_{episode.object_category}" not in goals:
                 raise RimbenchError(f"{path}: episode {episode.episode_id} has no goals for "
                                     f"{episode.object_category} in {episode.scene_id}")
+            if episode.scene_id not in episode_set.scene_hashes:
+                raise RimbenchError(f"{path}: episode {episode.episode_id} names scene "
+                                    f"{episode.scene_id}, which has no content hash in the file")
+            # results are keyed by episode id: a repeated one would be run once, counted twice
+            if episode.episode_id in seen:
+                raise RimbenchError(f"{path}: episode id {episode.episode_id!r} appears twice")
+            seen.add(episode.episode_id)
         return episode_set
 
 
 def _r(values) -> list[float]:
     return [round(float(v), 4) for v in values]
+
+
+# -- reading: a field of the wrong type or length is a ValueError naming it (EpisodeSet.load
+# turns it into one error naming the file), not an object that fails somewhere later
+def _typed(value, kind: type, name: str):
+    if not isinstance(value, kind):
+        raise ValueError(f"{name}: {value!r:.60} is not a {kind.__name__}")
+    return value
+
+
+def _vector(value, n: int, name: str) -> tuple:
+    """A position (n = 3) or quaternion (n = 4) as a tuple."""
+    if not (isinstance(value, list) and len(value) == n and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)):
+        raise ValueError(f"{name}: {value!r:.60} is not {n} numbers")
+    return tuple(value)
+
+
+def _goal(g: dict) -> Goal:
+    return Goal(object_id=g["object_id"], object_category=g["object_category"],
+                position=_vector(g["position"], 3, "goal position"), room_id=g["room_id"],
+                room_name=g["room_name"],
+                view_points=tuple(ViewPoint(_vector(v["agent_state"]["position"], 3, "view point position"),
+                                            _vector(v["agent_state"]["rotation"], 4, "view point rotation"),
+                                            v["iou"]) for v in g["view_points"]))
+
+
+def _episode(e: dict) -> Episode:
+    return Episode(episode_id=_typed(e["episode_id"], str, "episode_id"),
+                   scene_id=_typed(e["scene_id"], str, "scene_id"),
+                   start_position=_vector(e["start_position"], 3, "start_position"),
+                   start_rotation=_vector(e["start_rotation"], 4, "start_rotation"),
+                   object_category=_typed(e["object_category"], str, "object_category"),
+                   info=_typed(e["info"], dict, "info"), shortest_paths=e.get("shortest_paths"))
 
 
 # -- view points ------------------------------------------------------------------------------

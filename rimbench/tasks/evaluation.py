@@ -148,6 +148,8 @@ def read_episode_results(path: str | Path, repair: bool = False) -> list[dict]:
         data = path.read_bytes()
     except FileNotFoundError:
         return []
+    except OSError as exc:
+        raise RimbenchError(f"{path}: cannot read ({exc.strerror or exc})") from None
     good_end = data.rfind(b"\n") + 1          # what follows the last newline is unfinished
     lines = data[:good_end].split(b"\n")[:-1]
     records: list[dict] = []
@@ -159,9 +161,8 @@ def read_episode_results(path: str | Path, repair: bool = False) -> list[dict]:
             continue
         try:
             record = json.loads(line)
-            if not isinstance(record, dict) or "episode_id" not in record:
-                raise ValueError("not an episode record")
-        except ValueError as exc:
+            _check_record(record)
+        except (ValueError, RecursionError) as exc:   # RecursionError: absurdly deep nesting
             if number == len(lines):          # a torn last line: redo that episode
                 good_end = line_start
                 break
@@ -176,6 +177,20 @@ def read_episode_results(path: str | Path, repair: bool = False) -> list[dict]:
             f.flush()
             os.fsync(f.fileno())
     return records
+
+
+def _check_record(record) -> None:
+    """ValueError unless `record` is an episode record: an episode id, and the fields that
+    summaries and comparisons read, where present, of the right type."""
+    if not isinstance(record, dict) or not isinstance(record.get("episode_id"), (str, int)):
+        raise ValueError("not an episode record")
+    for key in ("scene_id", "object_category"):
+        if key in record and not isinstance(record[key], str):
+            raise ValueError(f"{key} is {record[key]!r:.60}, not a string")
+    for key in METRIC_KEYS:
+        if key in record and (isinstance(record[key], bool)
+                              or not isinstance(record[key], (int, float))):
+            raise ValueError(f"{key} is {record[key]!r:.60}, not a number")
 
 
 class _ResultWriter:
