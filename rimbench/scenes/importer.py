@@ -62,6 +62,11 @@ then z). Sample points (a barycentric lattice of at most pitch / 2 per triangle)
   faces are off the grid; a doorway narrows by as much);
 - walls off the x / y axes become staircases of boxes (more geoms, same 5 cm accuracy).
 
+Memory: the voxels are kept sparse and gap-filled in xy tiles, so an import's peak memory
+grows with the building's surface, not with its bounding box x height. Before the voxel work
+the peak is estimated from the building's surface area and the face count, and a scan over
+``max_memory_gb`` (default 4) fails with the estimate and the option to raise it.
+
 Ceiling triangles (facing down, above half the building's height) are drawn in the ceiling
 group (hidden from top-down views). One light hangs 0.1 m under the top of the building
 over the centre of each room.
@@ -460,9 +465,40 @@ def _footprint(xy: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 # -- building collision: surface voxels merged into boxes --------------------------------
+# Sparse voxels and xy tiles: memory grows with the building's surface, not with its
+# bounding box x height (a dense grid of a 124 x 120 x 30 m scan is 3.7e9 voxels).
+_SAMPLE_CHUNK = 2_000_000    # sample points per batch
+_TILE_VOXELS = 1 << 24       # dense voxels per gap-filling tile, halo included
+# peak memory of an import, fitted with benchmarks/importer_memory.py
+_BASE_BYTES = 0.45e9         # libraries, one batch of samples, one tile
+_BYTES_PER_FACE = 1e3        # the mesh, its colours and visual geoms
+_BYTES_PER_VOXEL = 30        # per surface voxel (area / pitch^2): indices, runs
+_BYTES_PER_SLANTED_VOXEL = 120   # more where the surface is off the axes: staircases of boxes
+
+
+def _grid(points: np.ndarray, pitch: float) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """(origin, shape) of a voxel grid around the points with one empty voxel around them."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    origin = (np.floor(lo / pitch) - 1) * pitch          # z = 0 stays a voxel boundary
+    return origin, tuple(int(v) for v in np.floor((hi - origin) / pitch) + 2)
+
+
+def _lattice(n: int):
+    """Barycentric weights (m, 3) of the lattice with n steps per edge, in batches of rows."""
+    per_batch = max(1, _SAMPLE_CHUNK // (n + 1))
+    for r0 in range(0, n + 1, per_batch):
+        rows = np.arange(r0, min(r0 + per_batch, n + 1))
+        counts = n + 1 - rows                          # row i holds j = i .. n
+        i = np.repeat(rows, counts)
+        j = i + np.arange(len(i)) - np.repeat(np.cumsum(counts) - counts, counts)
+        a, b = (j - i) / n, i / n                      # all (a, b) with a + b <= 1
+        yield np.stack([1 - a - b, a, b], axis=1)
+
+
 def _surface_voxels(vertices: np.ndarray, faces: np.ndarray, pitch: float
-                    ) -> tuple[np.ndarray, np.ndarray] | None:
-    """(origin (3,), occupied (nx, ny, nz)) of the voxels the surface passes through."""
+                    ) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray] | None:
+    """(origin (3,), grid shape, sorted flat indices (C order) of the voxels the surface
+    passes through)."""
     tri = vertices[faces]
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = np.linalg.norm(cross, axis=1)
@@ -470,28 +506,48 @@ def _surface_voxels(vertices: np.ndarray, faces: np.ndarray, pitch: float
     tri, normals = tri[keep], cross[keep] / norm[keep, None]
     if len(tri) == 0:
         return None
-    lo = tri.reshape(-1, 3).min(axis=0)
-    hi = tri.reshape(-1, 3).max(axis=0)
-    origin = (np.floor(lo / pitch) - 1) * pitch          # z = 0 stays a voxel boundary
-    shape = (np.floor((hi - origin) / pitch) + 2).astype(np.int64)
-    occupied = np.zeros(tuple(shape), dtype=bool)
+    origin, shape = _grid(tri.reshape(-1, 3), pitch)
+    found, pending = np.zeros(0, np.int64), []
     # sample each triangle on a barycentric lattice with steps of at most pitch / 2
     longest = np.linalg.norm(tri - np.roll(tri, 1, axis=1), axis=2).max(axis=1)
     steps = np.maximum(np.ceil(longest / (pitch / 2)).astype(np.int64), 1)
     for n in np.unique(steps):
-        i, j = np.triu_indices(int(n) + 1)
-        a, b = (j - i) / n, i / n                       # all (a, b) with a + b <= 1
-        weights = np.stack([1 - a - b, a, b], axis=1)   # (m, 3)
         members = np.flatnonzero(steps == n)
-        per_chunk = max(1, 2_000_000 // len(weights))
-        for start in range(0, len(members), per_chunk):
-            sel = members[start:start + per_chunk]
-            points = np.einsum("mk,tkd->tmd", weights, tri[sel])
-            points -= _NUDGE * normals[sel][:, None, :]
-            cells = np.floor((points.reshape(-1, 3) - origin) / pitch).astype(np.int64)
-            cells = np.clip(cells, 0, shape - 1)
-            occupied[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-    return origin, occupied
+        for weights in _lattice(int(n)):
+            per_chunk = max(1, _SAMPLE_CHUNK // len(weights))
+            for start in range(0, len(members), per_chunk):
+                sel = members[start:start + per_chunk]
+                points = np.einsum("mk,tkd->tmd", weights, tri[sel])
+                points -= _NUDGE * normals[sel][:, None, :]
+                points = points.reshape(-1, 3)
+                points -= origin
+                points /= pitch
+                cells = np.floor(points, out=points).astype(np.int64)
+                pending.append(_sorted_unique(np.ravel_multi_index(cells.T, shape, mode="clip")))
+                if sum(map(len, pending)) > max(len(found) // 4, _SAMPLE_CHUNK):
+                    found, pending = _merge_sorted(found, pending), []
+    return origin, shape, _merge_sorted(found, pending)
+
+
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """np.unique of an integer array by a sort (np.unique took 100x longer with numpy 2.4)."""
+    values = np.sort(values)
+    keep = np.ones(len(values), dtype=bool)
+    np.not_equal(values[1:], values[:-1], out=keep[1:])
+    return values[keep]
+
+
+def _merge_sorted(found: np.ndarray, batches: list[np.ndarray]) -> np.ndarray:
+    """The sorted union of sorted unique `found` and the batches.
+
+    Inserting the new values copies `found` once; sorting everything again would take several.
+    """
+    if not batches:
+        return found
+    new = _sorted_unique(np.concatenate(batches))
+    at = np.searchsorted(found, new)
+    seen = found[np.minimum(at, len(found) - 1)] == new if len(found) else np.zeros(len(new), bool)
+    return np.insert(found, at[~seen], new[~seen])
 
 
 def _fill_thin_gaps(occupied: np.ndarray, max_gap: int) -> np.ndarray:
@@ -505,12 +561,55 @@ def _fill_thin_gaps(occupied: np.ndarray, max_gap: int) -> np.ndarray:
         n = occupied.shape[axis]
         shape = [1, 1, 1]
         shape[axis] = n
-        index = np.arange(n, dtype=np.int32).reshape(shape)
+        index = np.arange(n, dtype=np.int16 if n < 2**15 else np.int32).reshape(shape)
         prev = np.maximum.accumulate(np.where(occupied, index, -1), axis=axis)
         nxt = np.flip(np.minimum.accumulate(np.flip(np.where(occupied, index, n), axis=axis),
                                             axis=axis), axis=axis)
         out |= (prev >= 0) & (nxt < n) & (nxt - prev - 1 <= max_gap)
     return out
+
+
+def _x_runs(occupied: np.ndarray) -> np.ndarray:
+    """Runs of occupied voxels along x (k, 4: y, z, x0, x1) of a dense grid."""
+    a = np.pad(occupied.transpose(1, 2, 0), ((0, 0), (0, 0), (1, 1))).view(np.int8)
+    d = np.diff(a, axis=2)
+    starts, ends = np.argwhere(d == 1), np.argwhere(d == -1)   # (y, z, x), same order
+    return np.column_stack([starts, ends[:, 2]]).astype(np.int32)
+
+
+def _filled_runs(cells: np.ndarray, shape: tuple[int, int, int], max_gap: int) -> np.ndarray:
+    """Runs along x (k, 4: y, z, x0, x1) of the voxels after _fill_thin_gaps.
+
+    The grid is filled in dense xy tiles with a halo of max_gap voxels (the farthest a
+    fill reaches), so every tile's core fills exactly as the whole grid would; runs cut at
+    tile borders are joined afterwards.
+    """
+    nx, ny, nz = shape
+    side = max(16, int(math.sqrt(_TILE_VOXELS / nz)) - 2 * max_gap)
+    runs = [np.zeros((0, 4), np.int32)]
+    for xa in range(0, nx, side):
+        xb, xlo, xhi = min(xa + side, nx), max(xa - max_gap, 0), min(xa + side + max_gap, nx)
+        slab = cells[np.searchsorted(cells, xlo * ny * nz):np.searchsorted(cells, xhi * ny * nz)]
+        x, y, z = np.unravel_index(slab, shape)
+        order = np.argsort(y, kind="stable")
+        x, y, z = x[order], y[order], z[order]
+        for ya in range(0, ny, side):
+            yb, ylo, yhi = min(ya + side, ny), max(ya - max_gap, 0), min(ya + side + max_gap, ny)
+            s = slice(*np.searchsorted(y, [ylo, yhi]))
+            if s.start == s.stop:
+                continue
+            z0 = int(z[s].min())                # gaps are horizontal: crop the empty heights
+            tile = np.zeros((xhi - xlo, yhi - ylo, int(z[s].max()) + 1 - z0), dtype=bool)
+            tile[x[s] - xlo, y[s] - ylo, z[s] - z0] = True
+            core = _fill_thin_gaps(tile, max_gap)[xa - xlo:xb - xlo, ya - ylo:yb - ylo]
+            runs.append(_x_runs(core) + np.array([ya, z0, xa, xa], np.int32))
+    r = np.concatenate(runs)
+    r = r[np.lexsort((r[:, 2], r[:, 1], r[:, 0]))]
+    new = np.ones(len(r), dtype=bool)
+    new[1:] = (r[1:, 0] != r[:-1, 0]) | (r[1:, 1] != r[:-1, 1]) | (r[1:, 2] != r[:-1, 3])
+    first = np.flatnonzero(new)
+    last = np.append(first[1:], len(r)) - 1
+    return np.column_stack([r[first, :3], r[last, 3]])
 
 
 def _merge_runs(keys: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -524,14 +623,11 @@ def _merge_runs(keys: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return k[first], p[first], p[last] + 1
 
 
-def _voxel_boxes(occupied: np.ndarray) -> np.ndarray:
-    """Axis-aligned boxes (k, 6: x0, y0, z0, x1, y1, z1 in voxels) covering the voxels."""
-    a = np.pad(occupied.transpose(1, 2, 0), ((0, 0), (0, 0), (1, 1))).astype(np.int8)
-    d = np.diff(a, axis=2)
-    starts, ends = np.argwhere(d == 1), np.argwhere(d == -1)   # (y, z, x), same order
-    if len(starts) == 0:
+def _voxel_boxes(runs: np.ndarray) -> np.ndarray:
+    """Axis-aligned boxes (k, 6: x0, y0, z0, x1, y1, z1 in voxels) covering runs along x."""
+    if len(runs) == 0:
         return np.zeros((0, 6), dtype=np.int64)
-    y, z, x0, x1 = starts[:, 0], starts[:, 1], starts[:, 2], ends[:, 2]
+    y, z, x0, x1 = runs.T
     # rows along x -> rectangles over y
     k, y0, y1 = _merge_runs(np.stack([z, x0, x1], 1), y)
     z, x0, x1 = k[:, 0], k[:, 1], k[:, 2]
@@ -543,6 +639,26 @@ def _voxel_boxes(occupied: np.ndarray) -> np.ndarray:
 # ======================================================================================
 # The import
 # ======================================================================================
+
+
+def _box_geoms_xml(origin: np.ndarray, boxes: np.ndarray, pitch: float) -> str:
+    """The building's collision boxes as worldbody XML lines, written as dm_control would.
+
+    A scan's building has 10^5 boxes or more; as mjcf elements they would cost about
+    11 KB and 0.4 ms each.
+    """
+    lo = origin + boxes[:, :3] * pitch
+    hi = origin + boxes[:, 3:] * pitch
+    numbers = np.concatenate([(hi - lo) / 2, (lo + hi) / 2], axis=1).tolist()
+    head = (f'type="box" contype="{WORLD_CONTYPE}" conaffinity="{WORLD_CONAFFINITY}" '
+            f'group="{COLLISION_GROUP}"')
+    rgba = " ".join("%.8g" % v for v in COLLISION_RGBA)
+    lines = []
+    for i, row in enumerate(numbers):
+        size, pos = (" ".join("%.8g" % round(v, 6) for v in half) for half in (row[:3], row[3:]))
+        lines.append(f'\n    <geom name="building_col{i}" {head} size="{size}" pos="{pos}" '
+                     f'rgba="{rgba}"/>')
+    return "".join(lines)
 
 
 def _mesh_asset(root: mjcf.RootElement, name: str, mesh: trimesh.Trimesh) -> str:
@@ -608,9 +724,43 @@ def _default_scene_id(mesh_path: Path, mesh_bytes: bytes, label_bytes: bytes) ->
     return f"import/{stem}-{h.hexdigest()[:10]}"
 
 
+def _estimated_gb(vertices: np.ndarray, faces: np.ndarray, total_faces: int
+                  ) -> tuple[float, float]:
+    """(estimated peak memory in GB of an import, area in m^2 of the building's faces)."""
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    double_area = np.linalg.norm(cross, axis=1)
+    slanted = np.abs(cross).max(axis=1) < 0.9998 * double_area      # > 1 deg off every axis
+    voxels, slanted_voxels = (0.5 * double_area[m].sum() / BUILDING_PITCH**2
+                              for m in (slice(None), slanted))
+    need = (_BASE_BYTES + total_faces * _BYTES_PER_FACE + voxels * _BYTES_PER_VOXEL
+            + slanted_voxels * _BYTES_PER_SLANTED_VOXEL)
+    return need / 1e9, voxels * BUILDING_PITCH**2
+
+
+def _check_memory(mesh_path: Path, vertices: np.ndarray, faces: np.ndarray, total_faces: int,
+                  max_memory_gb: float) -> None:
+    """Refuse, before the voxel work, a scan whose estimated peak memory is over the budget."""
+    need, area = _estimated_gb(vertices, faces, total_faces)
+    if need <= max_memory_gb:
+        return
+    points = vertices[faces].reshape(-1, 3)
+    size = points.max(axis=0) - points.min(axis=0)
+    voxels = _grid(points, BUILDING_PITCH)[1]
+    raise RimbenchError(
+        f"{mesh_path}: a {size[0]:.0f} x {size[1]:.0f} x {size[2]:.0f} m scan "
+        f"({voxels[0]} x {voxels[1]} x {voxels[2]} voxels of {BUILDING_PITCH:g} m, {total_faces} "
+        f"faces, {area:.0f} m^2 of building surface) needs about {need:.1f} GB to import, over "
+        f"the {max_memory_gb:g} GB budget; raise it with max_memory_gb "
+        f"(rimbench scenes import --max-memory-gb {math.ceil(need)})")
+
+
 def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str | None = None,
-                 params: DecompositionParams | None = None) -> House:
-    """Import a static indoor mesh and its labels (see the module docstring) as a House."""
+                 params: DecompositionParams | None = None, max_memory_gb: float = 4.0) -> House:
+    """Import a static indoor mesh and its labels (see the module docstring) as a House.
+
+    max_memory_gb: a scan whose estimated peak memory is larger fails up front.
+    """
     mesh_path, labels_path = Path(mesh_path), Path(labels_path)
     params = params if params is not None else DecompositionParams()
     ext = mesh_path.suffix.lower()
@@ -682,6 +832,7 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
 
     if len(building_faces):
         used = all_vertices[np.unique(building_faces)]
+        _check_memory(mesh_path, all_vertices, building_faces, total, max_memory_gb)
     else:
         used = all_vertices
     wall_height = round(float(max(used[:, 2].max(), 0.5)), 6)
@@ -696,19 +847,14 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
     building_pieces = [(p.vertices, p.faces[owner[k] < 0], p.face_rgba[owner[k] < 0])
                        for k, p in enumerate(parts) if (owner[k] < 0).any()]
     _add_visuals(root, root.worldbody, "building", building_pieces, np.zeros(3), 0.5 * wall_height)
+    building_boxes = ""
     if len(building_faces):
         voxels = _surface_voxels(all_vertices, building_faces, BUILDING_PITCH)
         if voxels is not None:
-            origin, occupied = voxels
-            occupied = _fill_thin_gaps(occupied, int(round(MAX_FILLED_GAP / BUILDING_PITCH)))
-            for i, (bx0, by0, bz0, bx1, by1, bz1) in enumerate(_voxel_boxes(occupied)):
-                lo = origin + np.array([bx0, by0, bz0]) * BUILDING_PITCH
-                hi = origin + np.array([bx1, by1, bz1]) * BUILDING_PITCH
-                root.worldbody.add("geom", name=f"building_col{i}", type="box",
-                                   pos=[round(float(v), 6) for v in (lo + hi) / 2],
-                                   size=[round(float(v), 6) for v in (hi - lo) / 2],
-                                   group=COLLISION_GROUP, contype=WORLD_CONTYPE,
-                                   conaffinity=WORLD_CONAFFINITY, rgba=list(COLLISION_RGBA))
+            origin, shape, cells = voxels
+            runs = _filled_runs(cells, shape, int(round(MAX_FILLED_GAP / BUILDING_PITCH)))
+            del cells
+            building_boxes = _box_geoms_xml(origin, _voxel_boxes(runs), BUILDING_PITCH)
     for i, room in enumerate(rooms):
         centre = np.asarray(room.polygon, float).mean(axis=0)
         root.worldbody.add("light", name=f"light_{i}",
@@ -752,6 +898,9 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
             footprint=tuple(_r(p) for p in footprint), geoms=tuple(geoms)))
 
     xml = plain_xml(root)
+    # the building's boxes go where root.worldbody.add would have put them: before the lights
+    at = xml.index('\n    <light name="light_0"')
+    xml = xml[:at] + building_boxes + xml[at:]
     assets = dict(root.get_assets())
     house = House(scene_id or _default_scene_id(mesh_path, mesh_bytes, label_bytes), None, rooms,
                   tuple(objects), xml, assets, wall_height, source="import")
