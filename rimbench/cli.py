@@ -169,15 +169,17 @@ def _house(scene: str):
 @click.option("--labels", required=True, type=click.Path(dir_okay=False),
               help="JSON with per-object labels (see rimbench.scenes.importer)")
 @click.option("--scene-id", default=None, help="scene id (default: import/NAME-HASH)")
+@click.option("--max-memory-gb", type=click.FloatRange(min=0, min_open=True), default=4.0,
+              show_default=True, help="refuse a scan whose estimated peak memory (GB) is larger")
 @user_errors
-def scenes_import(mesh, labels, scene_id):
+def scenes_import(mesh, labels, scene_id, max_memory_gb):
     """Turn a static indoor mesh (GLB/OBJ/PLY) with object labels into a rimbench scene."""
     from rimbench.resources import cache_dir
     from rimbench.scenes.house import house_dir, save_house
     from rimbench.scenes.importer import import_scene
 
     cache_dir()   # refuses an unwritable cache before the import's work
-    house = import_scene(mesh, labels, scene_id=scene_id)
+    house = import_scene(mesh, labels, scene_id=scene_id, max_memory_gb=max_memory_gb)
     directory = house_dir(house.scene_id)
     save_house(house, directory)
     click.echo(f"{house.scene_id}: {len(house.objects)} labelled objects, {len(house.rooms)} "

@@ -55,3 +55,17 @@ def test_imported_scene_to_episodes_to_run(fixture_files, tmp_path, monkeypatch)
     unknown = runner.invoke(main, ["scenes", "show", "import/nothing-here", "--out",
                                    str(tmp_path / "x.png")])
     assert unknown.exit_code == 2 and "unknown scene 'import/nothing-here'" in unknown.output
+
+
+def test_scenes_import_refuses_a_scan_over_its_memory_budget(fixture_files, tmp_path,  # noqa: F811
+                                                             monkeypatch):
+    from rimbench import resources
+
+    monkeypatch.setenv("RIMBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(resources, "_WRITABLE_CACHES", set())
+    result = CliRunner().invoke(main, ["scenes", "import", str(fixture_files["glb"]), "--labels",
+                                       str(fixture_files["labels"]), "--max-memory-gb", "0.01"])
+    message = result.output.strip()
+    assert result.exit_code == 2 and "\n" not in message, message
+    assert "apartment.glb" in message and "--max-memory-gb" in message
+    assert not (tmp_path / "cache" / "houses").exists() or not any((tmp_path / "cache" / "houses").iterdir())
