@@ -521,6 +521,10 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--goal-detector", is_flag=True,
               help="beyond the paper: a per-category detector on the frozen features, trained on "
                    "the demos' presence/area targets, feeds the goal's scores into o_t")
+@click.option("--detector-source", type=click.Choice(["learned", "ground-truth"]), default="learned",
+              show_default=True,
+              help="with --goal-detector: its scores from the frozen features, or from the env's "
+                   "semantic frame (privileged, like FBE: an upper bound for goal perception)")
 @click.option("--aux", default="all", show_default=True,
               help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
 @click.option("--goal-swap", type=float, default=0.0, show_default=True,
@@ -535,7 +539,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
               help="also write the best checkpoint here as an inference model in float16 (how baselines/ ships them)")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, goal_film, goal_detector, aux, goal_swap, blind, seed, threads, export):
+                  no_agent_pose, goal_film, goal_detector, detector_source, aux, goal_swap, blind, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
     import shlex
     import sys
@@ -557,8 +561,10 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model["agent_pose"] = False
     if goal_film:
         model["goal_film"] = True
+    if detector_source != "learned" and not goal_detector:
+        raise RimbenchError(f"--detector-source {detector_source} needs --goal-detector")
     if goal_detector:
-        model["goal_detector"] = True
+        model.update(goal_detector=True, detector_source=detector_source)
     if goal_swap < 0:
         raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
     overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind}

@@ -122,6 +122,9 @@ class LearnedPolicy(Policy):
         if lidar_guard > 0 and context.lidar_angles:
             self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
             self.needs = frozenset({"lidar"})
+        self.ground_truth_goal = cfg.goal_detector and cfg.detector_source == "ground-truth"
+        if self.ground_truth_goal:   # privileged: reads the semantic frame, as FBE does
+            self.needs = self.needs | {"semantic"}
 
     def executed(self, index: int, action: int) -> None:
         """Slot `index` ran `action` rather than the one act() chose (a DAgger collector's
@@ -193,6 +196,16 @@ class LearnedPolicy(Policy):
                      "prev_action": torch.from_numpy(self.prev_action[idx]),
                      "step": torch.from_numpy(self.step_index[idx]),
                      "objectgoal": torch.from_numpy(self.goal[idx])}
+            if self.ground_truth_goal:
+                from rimbench.training.targets import semantic_targets
+
+                if "semantic" not in observations:
+                    raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "
+                                        "make the env with semantic=True")
+                presence, area = semantic_targets(np.asarray(observations["semantic"])[idx],
+                                                  self.model.config.num_categories)
+                obs_t["sem_presence"] = torch.from_numpy(presence.astype(np.float32))
+                obs_t["sem_area"] = torch.from_numpy(area)
             dim = self.model.state_batch_dim
             sub = _select_state(self.state, idx, dim)
             with torch.no_grad():
@@ -215,10 +228,7 @@ class LearnedPolicy(Policy):
         """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
         if self.stop_gate <= 0:
             return np.ones(len(obs_t["rgb"]), bool)
-        from rimbench.policies.models import GoalDetector
-
-        presence, area = self.model.encoder.detector(obs_t["rgb"], obs_t["depth"])
-        p = GoalDetector.goal_scores(presence, area, obs_t["objectgoal"])[:, 0]
+        p = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])[:, 0]
         return (p >= self.stop_gate).numpy()
 
     def _withheld(self, logits, goal_seen: bool = True) -> frozenset[int]:

@@ -55,8 +55,14 @@ POSE_ACTIONS = (1, 2, 3)
 
 # ----------------------------------------------------------------------------- config
 
+# Where the goal slot's detection scores come from: the model's own detector on the frozen
+# features, or the ground-truth semantic frame (privileged, like FBE's: an upper bound on what
+# goal perception can buy, not a deployable policy).
+DETECTOR_SOURCES = ("learned", "ground-truth")
+
 # Per-step inputs every model reads (the goal is per episode).
 STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
+OPTIONAL_STEP_KEYS = ("sem_presence", "sem_area")   # read only by a ground-truth goal detector
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -71,6 +77,7 @@ class ModelConfig:
     agent_pose: bool = True        # ablation: gps/compass in o_t and as o_t's position
     goal_film: bool = False        # beyond the paper: the goal scales and shifts the visual slots
     goal_detector: bool = False    # beyond the paper: the goal's detected presence/area in o_t
+    detector_source: str = "learned"   # "ground-truth": the env's semantic frame instead (a diagnosis)
     rgb_dim: int = 2048            # frozen encoder feature sizes
     depth_dim: int = 2048
     num_categories: int = 21
@@ -95,6 +102,9 @@ class ModelConfig:
                 raise RimbenchError(f"ModelConfig.{name}={getattr(self, name)}: must be >= 1")
         if not 0.0 <= self.dropout < 1.0:
             raise RimbenchError(f"ModelConfig.dropout={self.dropout}: must be in [0, 1)")
+        if self.detector_source not in DETECTOR_SOURCES:
+            raise RimbenchError(f"ModelConfig.detector_source={self.detector_source!r}: expected one of "
+                                f"{', '.join(DETECTOR_SOURCES)}")
 
     # token slot widths: paper split 128/256/32/32/32/32 for d = 512, same fractions otherwise
     @property
@@ -169,8 +179,13 @@ class GoalDetector(nn.Module):
     def goal_scores(presence: torch.Tensor, area: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """(…, C) twice and goal (…) -> (…, 2): [P(goal in view), sqrt(goal's pixel fraction)]
         (the root spreads the small areas of far objects)."""
+        return GoalDetector.target_scores(torch.sigmoid(presence), area, goal)
+
+    @staticmethod
+    def target_scores(presence: torch.Tensor, area: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """The same two scores from presence probabilities (or ground-truth bits) (…, C)."""
         g = goal.unsqueeze(-1)
-        p = torch.sigmoid(presence.gather(-1, g))
+        p = presence.to(area.dtype).gather(-1, g)
         a = area.gather(-1, g).clamp_min(0.0).sqrt()
         return torch.cat([p, a], dim=-1)
 
@@ -239,11 +254,20 @@ class ObservationEncoder(nn.Module):
             visual = visual * (1 + scale) + shift
         goal_slot = self.goal(goal)
         if self.detector is not None:
-            presence, area = self.detector(rgb, depth)
-            scores = GoalDetector.goal_scores(presence.detach(), area.detach(), goal)
-            goal_slot = goal_slot + self.detection(scores)
+            goal_slot = goal_slot + self.detection(self.goal_scores(obs, goal))
         token = torch.cat([visual, pose, goal_slot, self.prev_action(obs["prev_action"])], dim=-1)
         return token, self.pose_token(obs["gps"], obs["compass"])
+
+    def goal_scores(self, obs: dict, goal: torch.Tensor) -> torch.Tensor:
+        """(…, 2) [P(goal in view), sqrt(its pixel fraction)]: detected (detached, so only the
+        detector's own loss trains it), or read from `sem_presence`/`sem_area` (ground truth)."""
+        if self.config.detector_source == "ground-truth":
+            if "sem_presence" not in obs or "sem_area" not in obs:
+                raise RimbenchError("a ground-truth goal detector needs sem_presence/sem_area in the "
+                                    "observation (the env's semantic frame)")
+            return GoalDetector.target_scores(obs["sem_presence"], obs["sem_area"], goal)
+        presence, area = self.detector(obs["rgb"], obs["depth"])
+        return GoalDetector.goal_scores(presence.detach(), area.detach(), goal)
 
     def detection_outputs(self, obs: dict) -> dict:
         """{"det_presence", "det_area"} (…, C) for the detector's loss; {} without one."""
@@ -692,6 +716,7 @@ class PolicyNet(nn.Module):
     def step(self, obs_t: dict, state):
         """One inference step: obs_t holds the step keys without T; -> (logits (B, A), state)."""
         batch = {k: obs_t[k].unsqueeze(1) for k in STEP_KEYS}
+        batch.update({k: obs_t[k].unsqueeze(1) for k in OPTIONAL_STEP_KEYS if k in obs_t})
         batch["objectgoal"] = obs_t["objectgoal"]
         out = self.forward_window(batch, state, aux=False)
         return out["logits"][:, 0], out["state"]

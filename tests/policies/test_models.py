@@ -330,6 +330,34 @@ def test_goal_detector_feeds_only_the_goal_category_into_the_goal_slot(kind):
 
 
 @pytest.mark.parametrize("kind", KINDS)
+def test_ground_truth_detector_reads_the_goal_categorys_semantic_targets(kind):
+    """detector_source="ground-truth" puts the goal category's true presence and area into
+    the goal slot: the token follows sem_presence/sem_area of the goal, ignores the other
+    categories' and the detector's weights, and is refused without the semantic targets."""
+    batch = make_batch(TINY)
+    cfg = dataclasses.replace(TINY, goal_detector=True, detector_source="ground-truth")
+    torch.manual_seed(0)
+    enc = make_model(kind, cfg).eval().encoder
+    goal_slot = slice(enc.pose_slice.stop, enc.pose_slice.stop + TINY.small_width)
+    base = enc(batch)[0]
+    g = batch["objectgoal"]
+    rows = torch.arange(len(g))
+    for category, moves in ((g, True), ((g + 1) % TINY.num_categories, False)):
+        other = {k: v.clone() for k, v in batch.items()}
+        other["sem_presence"][rows, :, category] = 1 - other["sem_presence"][rows, :, category]
+        other["sem_area"][rows, :, category] += 0.5
+        token = enc(other)[0]
+        assert torch.equal(token[..., goal_slot], base[..., goal_slot]) != moves
+    with torch.no_grad():
+        enc.detector.net[-1].bias += 5.0
+    assert torch.equal(enc(batch)[0], base)
+    with pytest.raises(RimbenchError, match="sem_presence"):
+        enc({k: v for k, v in batch.items() if k != "sem_presence"})
+    with pytest.raises(RimbenchError, match="detector_source"):
+        dataclasses.replace(TINY, detector_source="oracle")
+
+
+@pytest.mark.parametrize("kind", KINDS)
 def test_goal_detector_is_trained_by_its_own_loss_only(kind):
     """The detector's loss is the demos' semantic targets on its outputs; the action loss
     sends no gradient into it (its scores enter o_t detached)."""

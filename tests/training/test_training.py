@@ -523,6 +523,32 @@ def test_stop_gate_stops_only_when_the_detector_sees_the_goal(checkpoints, tmp_p
         _fixed_logits_policy(path, logits, stop_gate=1.0)
 
 
+def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_path):
+    """A checkpoint trained with detector_source="ground-truth" asks the runner for the
+    semantic observation, and its stop gate passes exactly when the frame shows the goal
+    (category 3) over the presence fraction; without the frame it is refused."""
+    import dataclasses
+
+    from rimbench.policies.models import load_checkpoint, make_model, save_checkpoint
+
+    plain = load_checkpoint(checkpoints["gru"])
+    config = dataclasses.replace(plain.config, goal_detector=True, detector_source="ground-truth")
+    model = make_model("gru", config)
+    model.load_state_dict(plain.state_dict(), strict=False)
+    path = save_checkpoint(tmp_path / "gru-gt.safetensors", model, config, plain.checkpoint_extra)
+    logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
+    for goal_pixels, want in ((True, Action.STOP), (False, Action.MOVE_FORWARD)):
+        policy, obs = _fixed_logits_policy(path, logits, stop_gate=0.5)
+        assert "semantic" in policy.needs
+        semantic = np.full((1, 48, 64, 1), 5, np.int32)
+        if goal_pixels:
+            semantic[0, 10:30, 10:40] = 3
+        assert policy.act(dict(obs, semantic=semantic))[0] == want, goal_pixels
+    policy, obs = _fixed_logits_policy(path, logits)
+    with pytest.raises(RimbenchError, match="semantic=True"):
+        policy.act(obs)
+
+
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
