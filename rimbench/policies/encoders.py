@@ -4,55 +4,27 @@ ObjectNav policies read (`ModelConfig.rgb_dim`, `ModelConfig.depth_dim`).
 One interface, `FrozenEncoder`: `name`, `rgb_dim`, `depth_dim`, `fingerprint` (a short
 sha256 of the weights and the config, the key for cached features) and
 `encode(rgb (N,H,W,3) uint8, depth (N,H,W,1) float32 metres) -> ((N,rgb_dim), (N,depth_dim))`
-float32, computed under `torch.no_grad()` in eval mode, `batch_size` (64) frames at a time.
-Any input resolution works: images are resized to the encoder's input size.
+float32, in eval mode without gradients, `batch_size` frames at a time, at any input
+resolution (frames are resized to the encoder's input size).
 
-Encoders
 - `SmallCNNEncoder` ("small-cnn", the `cpu-small` config's 256 + 128 features): two small
-  CNNs, RGB 3 -> 256 and depth 1 -> 128, on 120 x 160 (H x W) input. Each tower is a 4x4
-  stride-4 "patchify" stem (conv + bias + ReLU, no normalisation so absolute brightness and
-  absolute depth survive), three 3x3 stride-2 convs and one 3x3 stride-1 conv, each with
-  BatchNorm + ReLU, then global average pooling (a 4 x 5 map at 120 x 160). BatchNorm, not
-  GroupNorm: with GroupNorm the pooled features lose most differences between frames and
-  pretraining stalled (RGB presence mAP on an unseen house 0.17 after 4 epochs on 2,160
-  frames, against 0.32 with BatchNorm); frozen, BatchNorm applies its running statistics,
-  so features do not depend on the batch. `SmallCNNConfig(norm="group")` remains. RGB is scaled
-  to [0, 1] and normalised with ImageNet's mean/std; depth is divided by the far clip of the
-  camera it was trained with (`config.depth_range[1]`) and clipped to [0, 1] (holes stay 0).
-  About 0.76 M (RGB) and 0.25 M (depth) parameters. Trained by
-  `rimbench.training.pretrain.pretrain_small_encoder` (`rimbench encoders pretrain`); the
-  shipped default lives at baselines/encoders/small-cnn.safetensors.
-- `CLIPResNet50Encoder` ("clip-rn50", the `paper` config's 2048 + 2048 features): OpenAI
-  CLIP's ModifiedResNet-50 image tower (3-conv stem 32/32/64 + avgpool, Bottleneck blocks
-  with anti-aliased avgpool downsampling, layers [3, 4, 6, 3], width 64) with the attention
-  pool replaced by global average pooling -> 2048-d, on 224 x 224 input (the frame is resized
-  to 224 x 224 as a whole, bicubic, no centre crop, so the full field of view is kept) with
-  CLIP's mean/std. Weights come only from a file the user gives (nothing is downloaded): a
-  safetensors file or a plain state dict saved with torch.save (read with
-  `torch.load(weights_only=True)`), with CLIP's key names (a leading `visual.` is stripped,
-  non-visual keys of a full CLIP state dict and `attnpool.*` are ignored, fp16 is converted
-  to fp32). A TorchScript archive (OpenAI's released `RN50.pt`) is refused with the one-line
-  conversion to run.
-  Depth: the paper's depth encoder is a PointNav-pretrained ResNet-50 that rimbench cannot
-  ship, so the depth features come from a SmallCNN-style depth tower widened to 2048 by a
-  final 1x1 conv before the pooling, with GroupNorm(8) throughout (it normalises activations
-  even with untrained weights, where BatchNorm's running statistics are not yet set). By
-  default it is randomly
-  initialised from the fixed seed `CLIP_DEPTH_SEED` (PyTorch's default init), i.e. a frozen
-  random-feature depth encoder, identical on every run with the same torch version (the
-  fingerprint records it). Alternatively `clip-rn50:WEIGHTS,depth=FILE` takes the depth
-  tower of a small-CNN encoder file (any depth_dim, e.g. the shipped 128-d one with
-  `depth=small-cnn`).
+  CNN towers (a patchify stem, strided convs with BatchNorm, global average pooling) on
+  120 x 160 input; RGB normalised with ImageNet's mean/std, depth divided by the far clip and
+  clipped to [0, 1]. Trained by `rimbench encoders pretrain`; the shipped default is
+  baselines/encoders/small-cnn.safetensors.
+- `CLIPResNet50Encoder` ("clip-rn50", the `paper` config's 2048 + 2048 features): CLIP's
+  ModifiedResNet-50 image tower, average-pooled, on the whole frame resized to 224 x 224, from
+  a weights file the user gives (nothing is downloaded; TorchScript archives are refused with
+  the conversion to run). Depth: a small-CNN depth tower widened to 2048 with GroupNorm,
+  randomly initialised from `CLIP_DEPTH_SEED`, or taken from a small-CNN encoder file
+  (`clip-rn50:WEIGHTS,depth=FILE|small-cnn`).
 
-Files (small-cnn): safetensors with tensors `rgb.*` and `depth.*` and the JSON config in the
-metadata entry "rimbench_encoder": format tag, kind, dims, layer sizes, input size, depth
-range, normalisation and a free-form `provenance` dict (command, frames, git revision...),
-which the fingerprint leaves out; the fingerprint is stored too and checked on loading
-(safetensors itself has no checksum). Loading never unpickles; a missing, truncated or
-corrupt file, or a file of another kind, is a one-line RimbenchError naming the file.
+Files (small-cnn): safetensors with tensors `rgb.*` and `depth.*` and the JSON config, the
+fingerprint and a free-form `provenance` dict in the metadata entry "rimbench_encoder".
+Loading never unpickles; a bad file is a one-line RimbenchError naming it.
 
-`load_encoder(spec)` builds (and caches per spec, in-process) an encoder from:
-None or "small-cnn" (the shipped default), a path to a small-CNN .safetensors file, or
+`load_encoder(spec)` builds (and caches per spec, in-process) an encoder from None or
+"small-cnn" (the shipped default), a path to a small-CNN .safetensors file, or
 "clip-rn50:/path/to/weights[,depth=small-cnn|/path/to/encoder.safetensors]".
 """
 
@@ -62,7 +34,6 @@ import copy
 import hashlib
 import io
 import json
-import struct
 import zipfile
 from collections import OrderedDict
 from dataclasses import asdict, dataclass
@@ -75,8 +46,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from rimbench.errors import RimbenchError
-from rimbench.policies.models import load_state_strict
 from rimbench.io import atomic_write_bytes
+from rimbench.policies.checkpoint import (CHECKPOINT_META_KEY, count_parameters, load_safetensors,
+                                          load_state_strict, looks_like_safetensors, read_bytes)
 
 FORMAT = "rimbench-encoder-1"
 META_KEY = "rimbench_encoder"
@@ -146,11 +118,6 @@ class FrozenEncoder:
 
     def modules(self) -> list[nn.Module]:  # pragma: no cover - overridden
         return []
-
-    def describe(self) -> dict:
-        """What identifies the features: name, dims and fingerprint (for feature caches)."""
-        return {"name": self.name, "rgb_dim": self.rgb_dim, "depth_dim": self.depth_dim,
-                "fingerprint": self.fingerprint}
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(name={self.name!r}, rgb_dim={self.rgb_dim}, "
@@ -369,62 +336,12 @@ class SmallCNNEncoder(FrozenEncoder):
 
 # ----------------------------------------------------------------------------- file reading
 
-def _safetensors_header(raw: bytes) -> dict | None:
-    """The JSON header of a safetensors file, or None if the bytes are not one."""
-    if len(raw) < 10:
-        return None
-    (n,) = struct.unpack("<Q", raw[:8])
-    if raw[8:9] != b"{" or n > len(raw) - 8 or n < 2:
-        return None
-    try:
-        header = json.loads(raw[8:8 + n])
-    except ValueError:
-        return None
-    return header if isinstance(header, dict) else None
-
-
-def _looks_like_safetensors_prefix(raw: bytes) -> bool:
-    return len(raw) >= 9 and raw[8:9] == b"{"
-
-
-def _read_bytes(path, what: str) -> bytes:
-    path = Path(path)
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise RimbenchError(f"{what} {path}: file not found") from None
-    except IsADirectoryError:
-        raise RimbenchError(f"{what} {path}: is a directory, not a file") from None
-    except OSError as exc:
-        raise RimbenchError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
-
-
-def _load_safetensors(raw: bytes, path, what: str) -> tuple[dict, dict[str, torch.Tensor]]:
-    try:
-        header = _safetensors_header(raw)
-    except RecursionError:   # a header nested deeper than json can parse: not a real one
-        header = None
-    if header is None:
-        if _looks_like_safetensors_prefix(raw):
-            raise RimbenchError(f"{what} {path}: truncated or corrupt safetensors file")
-        raise RimbenchError(f"{what} {path}: not a safetensors file (encoder files are "
-                            f"safetensors; pickles are never loaded)")
-    try:
-        from safetensors.torch import load as st_load
-
-        tensors = st_load(raw)
-    except Exception as exc:  # noqa: BLE001 - any parse failure means a damaged file
-        raise RimbenchError(f"{what} {path}: truncated or corrupt safetensors file "
-                            f"({type(exc).__name__})") from None
-    return header.get("__metadata__") or {}, tensors
-
-
 def read_encoder_file(path, expected_kind: str | None = None) -> tuple[dict, dict[str, torch.Tensor]]:
     """(metadata dict, tensors) of a rimbench encoder file; RimbenchError on any problem."""
-    raw = _read_bytes(path, "encoder file")
-    file_meta, tensors = _load_safetensors(raw, path, "encoder file")
+    raw = read_bytes(path, "encoder file")
+    file_meta, tensors = load_safetensors(raw, path, "encoder file")
     if META_KEY not in file_meta:
-        other = (" (it is a rimbench policy checkpoint)" if "rimbench_meta" in file_meta else "")
+        other = (" (it is a rimbench policy checkpoint)" if CHECKPOINT_META_KEY in file_meta else "")
         raise RimbenchError(f"encoder file {path}: not a rimbench encoder file{other}")
     try:
         meta = json.loads(file_meta[META_KEY])
@@ -535,9 +452,9 @@ def read_clip_state_dict(path) -> dict[str, torch.Tensor]:
     dict (weights_only), keys as in ModifiedResNet50 (prefix `visual.` stripped, `attnpool.*`
     and non-visual keys dropped, float32)."""
     what = "CLIP weights"
-    raw = _read_bytes(path, what)
-    if _looks_like_safetensors_prefix(raw):
-        _, state = _load_safetensors(raw, path, what)
+    raw = read_bytes(path, what)
+    if looks_like_safetensors(raw):
+        _, state = load_safetensors(raw, path, what)
     else:
         if _is_torchscript(raw):
             raise RimbenchError(
@@ -712,10 +629,6 @@ def _build_encoder(spec) -> FrozenEncoder:
 
 def clear_cache() -> None:
     _CACHE.clear()
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 __all__ = ["FrozenEncoder", "SmallCNNConfig", "SmallCNN", "SmallCNNEncoder",

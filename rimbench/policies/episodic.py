@@ -16,18 +16,13 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rimbench.policies.models import (
-    PolicyNet,
-    ModelConfig,
-    ObservationEncoder,
-    PositionalEncoder,
-    sinusoidal_embedding,
-)
+from rimbench.policies.config import ModelConfig
+from rimbench.policies.layers import ObservationEncoder, PolicyNet, PositionalEncoder, sinusoidal_embedding
+from rimbench.policies.registry import register_model
 
 
-
+@register_model("episodic")
 class EpisodicTransformer(PolicyNet):
-    kind = "episodic"
 
     def __init__(self, config: ModelConfig):
         super().__init__()

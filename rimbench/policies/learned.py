@@ -1,42 +1,26 @@
 """The learned policies `rim`, `gru` and `episodic` as rimbench policies.
 
 Each wraps a behaviour-cloned checkpoint (rimbench.training.trainer) and the frozen encoder
-its demonstrations were encoded with. Without a `checkpoint` argument the shipped cpu-small
-checkpoint for the default benchmark is used (baselines/checkpoints/), so
-`rimbench run --policy rim` works on a fresh install.
+its demonstrations were encoded with; without a `checkpoint` argument the shipped cpu-small
+checkpoint of the benchmark is used (baselines/checkpoints/).
 
-Per step and batch slot: encode RGB and depth with the frozen encoder, build the model's step
-inputs (gps, compass, goal, previous action, step index), run one model step and take the
-argmax. The collision rule of the reference card: if the last move/turn left the pose
-unchanged, that action is masked and the next best is taken from the *same* logits (the model
-is not run, the step counter and previous action do not advance); masks accumulate while
-collisions continue and reset after a successful move (rimbench.policies.models.CollisionMask).
-
-On a robot with a 2D lidar (the TIAGo++) the paper's real-robot rule also applies
-(`LidarGuard`, reference card section 3): a predicted move_forward is not taken while the
-lidar sees something in the robot's path closer than `lidar_guard` m (0.5); the next best
-action is taken instead. The head camera, 1.2 m up and tilted 20 deg down, does not see the
-floor within about 1.4 m, so low furniture right in front is invisible to the policy.
-`lidar_guard=0` turns the rule off.
-
-`own_stop=False` withholds the model's `stop` (the next best action is taken instead); the
-evaluation's oracle stop (rimbench.tasks.evaluation) uses it to ask how far the navigation
-alone gets.
-
-`stop_threshold=tau` (default 0: plain argmax, the paper's rule) takes the argmax `stop` only
-when its softmax probability is at least tau, else the next best action. With six actions an
-argmax stop can win on a fifth of the mass when the moves split the rest (an unfamiliar
-state); tau = 0.5 asks that stopping be likelier than all moves together.
-
-`stop_gate=g` (default 0: off; beyond the paper) takes the argmax `stop` only while the
-model's goal detector (a checkpoint trained with `--goal-detector`) gives P(goal category in
-view) >= g for the current frame, else the next best action. The expert stops facing the
-goal (94% of its stops see it), and the goal-blind models stop in front of any object; the
-gate asks the stop to agree with the detector, a rule like the lidar guard.
+Per step and batch slot: encode RGB and depth, run one model step on them with gps, compass,
+goal, previous action and step index, take the best action the rules allow
+(rimbench.policies.inference):
+- the collision rule: a move/turn that left the pose unchanged is masked and the next best is
+  taken from the *same* logits (the model is not run, step and previous action do not advance);
+- `lidar_guard` (m, 0.5; 0 off), on a robot with a 2D lidar (the TIAGo++): no move_forward
+  while the lidar sees something in the path closer than that (the paper's real-robot rule;
+  the head camera does not see the floor within about 1.4 m);
+- `own_stop=False` withholds the model's stop (the evaluation's oracle stop uses it);
+- `stop_threshold=tau` (0: plain argmax) takes an argmax stop only with softmax mass >= tau;
+- `stop_gate=g` (0: off) takes an argmax stop only while the model's goal detector (a
+  checkpoint trained with `--goal-detector`) gives P(goal in view) >= g.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -59,22 +43,99 @@ def shipped_checkpoint(name: str, benchmark: str = ""):
     return data_path("baselines", "checkpoints", f"{name}.safetensors")
 
 
+@dataclass
+class SlotStates:
+    """What a learned policy carries per env slot between steps, grown and reset together."""
+
+    none_action: int              # the previous-action input of an episode's first step
+    goal: np.ndarray              # (N,) int64 goal category
+    step_index: np.ndarray        # (N,) int64 model steps taken (not counting collisions)
+    prev_action: np.ndarray       # (N,) int64 the previous-action input of the next step
+    last_pose: list               # (x, y, heading) when the model last ran, or None
+    last_logits: list             # the model's last logits (a collision re-chooses from them)
+    goal_seen: list               # the stop gate's verdict on the slot's last frame
+
+    @classmethod
+    def create(cls, num_envs: int, none_action: int) -> "SlotStates":
+        return cls(none_action, np.zeros(num_envs, np.int64), np.zeros(num_envs, np.int64),
+                   np.full(num_envs, none_action, np.int64), [None] * num_envs,
+                   [None] * num_envs, [True] * num_envs)
+
+    def __len__(self) -> int:
+        return len(self.goal)
+
+    def grow(self, num_envs: int) -> None:
+        extra = num_envs - len(self)
+        if extra <= 0:
+            return
+        self.goal = np.concatenate([self.goal, np.zeros(extra, np.int64)])
+        self.step_index = np.concatenate([self.step_index, np.zeros(extra, np.int64)])
+        self.prev_action = np.concatenate([self.prev_action, np.full(extra, self.none_action, np.int64)])
+        self.last_pose += [None] * extra
+        self.last_logits += [None] * extra
+        self.goal_seen += [True] * extra
+
+    def reset(self, index: int, goal: int) -> None:
+        self.goal[index] = goal
+        self.step_index[index] = 0
+        self.prev_action[index] = self.none_action
+        self.last_pose[index] = None
+        self.last_logits[index] = None
+        self.goal_seen[index] = True
+
+
 class LearnedPolicy(Policy):
+    """The policy of one model kind: `class RIMPolicy(LearnedPolicy, kind="rim")`."""
+
     kind: ClassVar[str] = ""
-    default_checkpoint: ClassVar[str] = ""
+
+    def __init_subclass__(cls, kind: str = "", **kwargs):
+        super().__init_subclass__(**kwargs)
+        if kind:
+            cls.name = cls.kind = kind
 
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True,
                  stop_threshold: float = 0.0, stop_gate: float = 0.0):
         import torch
 
-        from rimbench.policies.encoders import load_encoder
-        from rimbench.policies.models import CollisionMask, load_checkpoint
+        from rimbench.policies.inference import CollisionMask, LidarGuard
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
         torch.set_num_threads(int(threads or 1))
-        path = checkpoint or shipped_checkpoint(self.default_checkpoint, context.benchmark)
+        self._load(context, checkpoint, encoder)
+        cfg = self.model.config
+        self.num_envs = max(1, int(context.num_envs))
+        self.mask = CollisionMask(self.num_envs)
+        self.state = self.model.initial_state(self.num_envs)
+        self.slots = SlotStates.create(self.num_envs, cfg.num_actions)   # "none" before step 0
+        self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})
+        if not 0.0 <= float(stop_threshold) < 1.0:
+            raise RimbenchError(f"stop_threshold={stop_threshold}: a probability in [0, 1)")
+        self.stop_threshold = float(stop_threshold)
+        if not 0.0 <= float(stop_gate) < 1.0:
+            raise RimbenchError(f"stop_gate={stop_gate}: a probability in [0, 1)")
+        if stop_gate > 0 and self.model.encoder.detector is None:
+            raise RimbenchError(f"stop_gate={stop_gate}: checkpoint {self.checkpoint} has no goal "
+                                f"detector (train it with --goal-detector)")
+        self.stop_gate = float(stop_gate)
+        if lidar_guard < 0:
+            raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
+        self.guard = None
+        if lidar_guard > 0 and context.lidar_angles:
+            self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
+            self.needs = frozenset({"lidar"})
+        self.ground_truth_goal = cfg.goal_detector and cfg.detector_source == "ground-truth"
+        if self.ground_truth_goal:   # privileged: reads the semantic frame, as FBE does
+            self.needs = self.needs | {"semantic"}
+
+    def _load(self, context: PolicyContext, checkpoint: str | None, encoder: str | None) -> None:
+        """The model and its frozen encoder, checked against each other and the benchmark."""
+        from rimbench.policies.checkpoint import load_checkpoint
+        from rimbench.policies.encoders import load_encoder
+
+        path = checkpoint or shipped_checkpoint(f"{self.kind}-cpu-small", context.benchmark)
         if checkpoint is None and not path.is_file():
             raise RimbenchError(f"no shipped {self.kind} checkpoint for benchmark "
                                 f"{context.benchmark or 'objectnav-tiago'} ({path}); train one with "
@@ -97,39 +158,24 @@ class LearnedPolicy(Policy):
         if cfg.num_categories != len(context.categories):
             raise RimbenchError(f"checkpoint {path} knows {cfg.num_categories} categories, the "
                                 f"benchmark has {len(context.categories)}")
-        self.num_envs = max(1, int(context.num_envs))
-        self.mask = CollisionMask(self.num_envs)
-        self.state = self.model.initial_state(self.num_envs)
-        self.goal = np.zeros(self.num_envs, np.int64)
-        self.step_index = np.zeros(self.num_envs, np.int64)
-        self.prev_action = np.full(self.num_envs, cfg.num_actions, np.int64)   # "none"
-        self.last_pose: list[np.ndarray | None] = [None] * self.num_envs
-        self.last_logits = [None] * self.num_envs
-        self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})
-        if not 0.0 <= float(stop_threshold) < 1.0:
-            raise RimbenchError(f"stop_threshold={stop_threshold}: a probability in [0, 1)")
-        self.stop_threshold = float(stop_threshold)
-        if not 0.0 <= float(stop_gate) < 1.0:
-            raise RimbenchError(f"stop_gate={stop_gate}: a probability in [0, 1)")
-        if stop_gate > 0 and self.model.encoder.detector is None:
-            raise RimbenchError(f"stop_gate={stop_gate}: checkpoint {path} has no goal detector "
-                                f"(train it with --goal-detector)")
-        self.stop_gate = float(stop_gate)
-        self.goal_seen = [True] * self.num_envs     # the gate's verdict on each slot's last frame
-        if lidar_guard < 0:
-            raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
-        self.guard = None
-        if lidar_guard > 0 and context.lidar_angles:
-            self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
-            self.needs = frozenset({"lidar"})
-        self.ground_truth_goal = cfg.goal_detector and cfg.detector_source == "ground-truth"
-        if self.ground_truth_goal:   # privileged: reads the semantic frame, as FBE does
-            self.needs = self.needs | {"semantic"}
+
+    # the per-slot inputs, as callers (the DAgger collector, tests) read and set them
+    @property
+    def step_index(self) -> np.ndarray:
+        return self.slots.step_index
+
+    @property
+    def prev_action(self) -> np.ndarray:
+        return self.slots.prev_action
+
+    @property
+    def last_logits(self) -> list:
+        return self.slots.last_logits
 
     def executed(self, index: int, action: int) -> None:
         """Slot `index` ran `action` rather than the one act() chose (a DAgger collector's
         expert step or overridden stop): the next step's previous-action input is it."""
-        self.prev_action[index] = int(action)
+        self.slots.prev_action[index] = int(action)
 
     def identity(self) -> dict:
         return {"checkpoint": self.checkpoint, "checkpoint_sha256": self.checkpoint_sha256,
@@ -137,19 +183,14 @@ class LearnedPolicy(Policy):
 
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""
-        while self.num_envs < batch:
-            self.num_envs += 1
-            self.mask.blocked.append(set())
-            self.mask.last_action.append(None)
-            self.goal = np.append(self.goal, 0)
-            self.step_index = np.append(self.step_index, 0)
-            self.prev_action = np.append(self.prev_action, self.model.config.num_actions)
-            self.last_pose.append(None)
-            self.last_logits.append(None)
-            self.goal_seen.append(True)
-            if self.guard is not None:
-                self.guard.turn.append(None)
-        self.state = _concat_state(self.model, self.state, batch)
+        from rimbench.policies.inference import extend_state
+
+        self.num_envs = max(self.num_envs, batch)
+        self.slots.grow(self.num_envs)
+        self.mask.grow(self.num_envs)
+        if self.guard is not None:
+            self.guard.grow(self.num_envs)
+        self.state = extend_state(self.model, self.state, batch)
 
     def reset(self, index: int, objectgoal: int, seed: int | None = None) -> None:
         if index >= self.num_envs:
@@ -157,72 +198,76 @@ class LearnedPolicy(Policy):
         self.state = self.model.reset_state(self.state, index)
         self.mask.reset(index)
         if self.guard is not None:
-            self.guard.turn[index] = None
-        self.goal[index] = int(objectgoal)
-        self.step_index[index] = 0
-        self.prev_action[index] = self.model.config.num_actions
-        self.last_pose[index] = None
-        self.last_logits[index] = None
-        self.goal_seen[index] = True
+            self.guard.reset(index)
+        self.slots.reset(index, int(objectgoal))
 
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         import torch
 
-        from rimbench.policies.models import CollisionMask
+        from rimbench.policies.inference import CollisionMask, assign_state, select_state
 
         gps = np.asarray(observations["gps"], np.float32).reshape(-1, 2)
         compass = np.asarray(observations["compass"], np.float32).reshape(-1, 1)
         batch = len(gps)
         if batch > self.num_envs:
             self._grow(batch)
+        slots = self.slots
         actions = np.zeros(batch, np.int64)
         run = []
         for i in range(batch):
             pose = np.array([gps[i, 0], gps[i, 1], compass[i, 0]])
-            if self.last_pose[i] is not None and self.last_logits[i] is not None:
-                moved = CollisionMask.pose_changed(self.last_pose[i], pose)
+            if slots.last_pose[i] is not None and slots.last_logits[i] is not None:
+                moved = CollisionMask.pose_changed(slots.last_pose[i], pose)
                 if self.mask.record(i, moved):     # collision: next best from the same logits
-                    actions[i] = self.mask.choose(i, self.last_logits[i],
-                                                  self._withheld(self.last_logits[i], self.goal_seen[i]))
+                    logits = slots.last_logits[i]
+                    actions[i] = self.mask.choose(i, logits, self._withheld(logits, slots.goal_seen[i]))
                     continue
-            self.last_pose[i] = pose
+            slots.last_pose[i] = pose
             run.append(i)
-        if run:
-            idx = np.asarray(run)
-            rgb, depth = self.encoder.encode(np.asarray(observations["rgb"])[idx],
-                                             np.asarray(observations["depth"], np.float32)[idx])
-            obs_t = {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
-                     "gps": torch.from_numpy(gps[idx]), "compass": torch.from_numpy(compass[idx]),
-                     "prev_action": torch.from_numpy(self.prev_action[idx]),
-                     "step": torch.from_numpy(self.step_index[idx]),
-                     "objectgoal": torch.from_numpy(self.goal[idx])}
-            if self.ground_truth_goal:
-                from rimbench.training.targets import semantic_targets
-
-                if "semantic" not in observations:
-                    raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "
-                                        "make the env with semantic=True")
-                presence, area = semantic_targets(np.asarray(observations["semantic"])[idx],
-                                                  self.model.config.num_categories)
-                obs_t["sem_presence"] = torch.from_numpy(presence.astype(np.float32))
-                obs_t["sem_area"] = torch.from_numpy(area)
-            dim = self.model.state_batch_dim
-            sub = _select_state(self.state, idx, dim)
-            with torch.no_grad():
-                logits, new = self.model.step(obs_t, sub)
-                seen = self._goal_in_view(obs_t)
-            self.state = _assign_state(self.state, idx, new, dim)
-            for k, i in enumerate(run):
-                self.last_logits[i] = logits[k].clone()
-                self.goal_seen[i] = bool(seen[k])
-                withheld = self._withheld(logits[k], self.goal_seen[i])
-                actions[i] = self.mask.choose(i, logits[k], withheld)
-                if self.guard is not None:
-                    actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
-                                                   logits[k], self.mask, withheld)
-                self.prev_action[i] = actions[i]
-                self.step_index[i] += 1
+        if not run:
+            return actions
+        idx = np.asarray(run)
+        obs_t = self._step_inputs(observations, idx, gps, compass)
+        dim = self.model.state_batch_dim
+        with torch.no_grad():
+            logits, new = self.model.step(obs_t, select_state(self.state, idx, dim))
+            seen = self._goal_in_view(obs_t)
+        self.state = assign_state(self.state, idx, new, dim)
+        for k, i in enumerate(run):
+            slots.last_logits[i] = logits[k].clone()
+            slots.goal_seen[i] = bool(seen[k])
+            withheld = self._withheld(logits[k], slots.goal_seen[i])
+            actions[i] = self.mask.choose(i, logits[k], withheld)
+            if self.guard is not None:
+                actions[i] = self.guard.filter(i, int(actions[i]), observations["lidar"][i],
+                                               logits[k], self.mask, withheld)
+            slots.prev_action[i] = actions[i]
+            slots.step_index[i] += 1
         return actions
+
+    def _step_inputs(self, observations: dict, idx: np.ndarray, gps: np.ndarray,
+                     compass: np.ndarray) -> dict:
+        """The model's step inputs (PolicyNet.step) for slots idx."""
+        import torch
+
+        rgb, depth = self.encoder.encode(np.asarray(observations["rgb"])[idx],
+                                         np.asarray(observations["depth"], np.float32)[idx])
+        obs_t = {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
+                 "gps": torch.from_numpy(gps[idx]), "compass": torch.from_numpy(compass[idx]),
+                 "prev_action": torch.from_numpy(self.slots.prev_action[idx]),
+                 "step": torch.from_numpy(self.slots.step_index[idx]),
+                 "objectgoal": torch.from_numpy(self.slots.goal[idx])}
+        if self.ground_truth_goal:
+            from rimbench.training.targets import semantic_targets
+
+            if "semantic" not in observations:
+                raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "
+                                    "make the env with semantic=True")
+            presence, area = semantic_targets(np.asarray(observations["semantic"])[idx],
+                                              self.model.config.num_categories)
+            obs_t["sem_presence"] = torch.from_numpy(presence.astype(np.float32))
+            obs_t["sem_area"] = torch.from_numpy(area)
+        return obs_t
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:
         """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
@@ -246,105 +291,13 @@ class LearnedPolicy(Policy):
         return self.withheld
 
 
-class LidarGuard:
-    """Vetoes move_forward while the 2D lidar sees an obstacle in the robot's path.
-
-    A return counts when it lies ahead, within the footprint's half-width of the heading
-    line, closer than `range_m` (measured from the lidar, along the heading). On a veto the
-    next best action is taken from the same logits; while the vetoes go on, the turn first
-    chosen is kept, so the robot turns away from the obstacle instead of swinging between
-    left and right (the model tends to want forward again after each turn).
-    """
-
-    def __init__(self, angles, radius: float, range_m: float = 0.5, num_envs: int = 1):
-        a = np.asarray(angles, np.float64)
-        self.cos, self.sin = np.cos(a), np.sin(a)
-        self.radius, self.range_m = float(radius), float(range_m)
-        self.turn: list[int | None] = [None] * num_envs
-
-    def blocked(self, ranges) -> bool:
-        r = np.asarray(ranges, np.float64)
-        ahead = np.isfinite(r) & (self.cos > 0)
-        along, across = r[ahead] * self.cos[ahead], r[ahead] * self.sin[ahead]
-        return bool(((along < self.range_m) & (np.abs(across) < self.radius)).any())
-
-    def filter(self, index: int, action: int, ranges, logits, mask,
-               withheld: frozenset[int] = frozenset()) -> int:
-        """The action to take instead of `action` (chosen by `mask` from `logits`, never one
-        of `withheld`)."""
-        if not self.blocked(ranges):
-            self.turn[index] = None
-            return action
-        if action != Action.MOVE_FORWARD:
-            return action
-        keep = self.turn[index]
-        if keep is not None and keep not in mask.blocked[index]:
-            mask.last_action[index] = keep
-            return keep
-        action = mask.choose(index, logits, also=withheld | {int(Action.MOVE_FORWARD)})
-        self.turn[index] = action if action in (Action.TURN_LEFT, Action.TURN_RIGHT) else None
-        return action
+class RIMPolicy(LearnedPolicy, kind="rim"):
+    pass
 
 
-# -- per-slot model state: a tensor (B, ...) or a tuple of them (the episodic history) ---------
-
-def _select_state(state, idx, dim: int):
-    import torch
-
-    index = torch.as_tensor(idx, dtype=torch.long)
-    if isinstance(state, tuple):
-        return tuple(s.index_select(0, index) for s in state)
-    return state.index_select(dim, index)
+class GRUPolicy(LearnedPolicy, kind="gru"):
+    pass
 
 
-def _assign_state(state, idx, new, dim: int):
-    """Write the new state of slots idx back; the episodic history may have grown by one."""
-    import torch
-
-    index = torch.as_tensor(idx, dtype=torch.long)
-    if isinstance(state, tuple):
-        out = []
-        for old, upd in zip(state, new):
-            if upd.shape[1] > old.shape[1]:   # grown history: pad everyone, others invalid
-                pad = upd.shape[1] - old.shape[1]
-                old = torch.cat([old, old.new_zeros(old.shape[0], pad, *old.shape[2:])], 1)
-            old = old.clone()
-            old[index] = upd
-            out.append(old)
-        return tuple(out)
-    return state.index_copy(dim, index, new)
-
-
-def _concat_state(model, state, batch: int):
-    import torch
-
-    extra = batch - (state[0].shape[0] if isinstance(state, tuple) else state.shape[model.state_batch_dim])
-    if extra <= 0:
-        return state
-    init = model.initial_state(extra)
-    if isinstance(state, tuple):
-        out = []
-        for s, e in zip(state, init):
-            if e.shape[1] < s.shape[1]:
-                e = torch.cat([e, e.new_zeros(extra, s.shape[1] - e.shape[1], *e.shape[2:])], 1)
-            out.append(torch.cat([s, e], 0))
-        return tuple(out)
-    return torch.cat([state, init], model.state_batch_dim)
-
-
-class RIMPolicy(LearnedPolicy):
-    name = "rim"
-    kind = "rim"
-    default_checkpoint = "rim-cpu-small"
-
-
-class GRUPolicy(LearnedPolicy):
-    name = "gru"
-    kind = "gru"
-    default_checkpoint = "gru-cpu-small"
-
-
-class EpisodicPolicy(LearnedPolicy):
-    name = "episodic"
-    kind = "episodic"
-    default_checkpoint = "episodic-cpu-small"
+class EpisodicPolicy(LearnedPolicy, kind="episodic"):
+    pass

@@ -11,13 +11,15 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from rimbench.policies.models import ModelConfig, ObservationEncoder, PolicyNet
+from rimbench.policies.config import ModelConfig
+from rimbench.policies.layers import ObservationEncoder, PolicyNet
+from rimbench.policies.registry import register_model
 
 GRU_LAYERS = 2
 
 
+@register_model("gru")
 class GRUPolicyNet(PolicyNet):
-    kind = "gru"
     state_batch_dim = 1
 
     def __init__(self, config: ModelConfig):

@@ -1,6 +1,8 @@
 """RIM: the recursive implicit map model (Chen et al., IROS 2023), reference card section 2.
 
-Read top to bottom; every hyper-parameter lives in `ModelConfig` (rimbench.policies.models).
+Read top to bottom; every hyper-parameter lives in `ModelConfig` (rimbench.policies.config;
+the map and auxiliary fields there are RIM's), the shared blocks (observation token,
+transformer encoder) in rimbench.policies.layers, the losses in rimbench.policies.losses.
 
 Per step t, with the implicit map M_{t-1} = (m_11 .. m_hw), h x w latent cells of d dims:
 
@@ -35,16 +37,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from rimbench.policies.models import (
-    PolicyNet,
-    ExplicitMapHead,
-    ModelConfig,
-    ObservationEncoder,
-    PositionalEncoder,
-    SemanticHead,
-    sinusoidal_embedding,
-)
-
+from rimbench.policies.config import ModelConfig
+from rimbench.policies.layers import ObservationEncoder, PolicyNet, PositionalEncoder, sinusoidal_embedding
+from rimbench.policies.registry import register_model
 
 
 def cell_coordinates(h: int, w: int) -> torch.Tensor:
@@ -54,9 +49,39 @@ def cell_coordinates(h: int, w: int) -> torch.Tensor:
     return torch.stack([ii.flatten(), jj.flatten()], dim=-1)
 
 
-class RIM(PolicyNet):
-    kind = "rim"
+# ----------------------------------------------------------------------------- auxiliary heads
 
+class SemanticHead(nn.Module):
+    """From the depth+RGB slots of o_t: per-category presence logits and pixel fraction."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        width = config.depth_width + config.rgb_width
+        self.presence = nn.Linear(width, config.num_categories)
+        self.area = nn.Linear(width, config.num_categories)
+
+    def forward(self, visual: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.presence(visual), torch.sigmoid(self.area(visual))
+
+
+class ExplicitMapHead(nn.Module):
+    """Per map token Linear(d, 64), flatten, Linear(h*w*64, 2*M*M) -> logits (…, 2, M, M)."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.cells = config.map_cells
+        self.per_token = nn.Linear(config.d_model, 64)
+        self.out = nn.Linear(config.map_h * config.map_w * 64, 2 * config.map_cells ** 2)
+
+    def forward(self, map_tokens: torch.Tensor) -> torch.Tensor:   # (…, hw, d)
+        z = self.per_token(map_tokens).flatten(-2)
+        return self.out(z).unflatten(-1, (2, self.cells, self.cells))
+
+
+# ----------------------------------------------------------------------------- the model
+
+@register_model("rim")
+class RIM(PolicyNet):
     def __init__(self, config: ModelConfig):
         super().__init__()
         c = self.config = config

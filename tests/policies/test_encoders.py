@@ -145,7 +145,9 @@ def test_bad_files_are_one_line_errors(small, tmp_path):
 def test_wrong_kind_files_are_refused(tmp_path):
     from safetensors.torch import save as st_save
 
-    from rimbench.policies.models import CONFIGS, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import save_checkpoint
+    from rimbench.policies.config import CONFIGS
+    from rimbench.policies.registry import make_model
 
     policy = save_checkpoint(tmp_path / "policy.safetensors", make_model("gru", CONFIGS["tiny"]),
                              CONFIGS["tiny"])

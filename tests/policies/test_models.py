@@ -7,18 +7,11 @@ import torch
 
 from rimbench.errors import RimbenchError
 from rimbench.policies.episodic import EpisodicTransformer
-from rimbench.policies.models import (
-    CONFIGS,
-    CollisionMask,
-    action_accuracy,
-    count_parameters,
-    inflection_coefficient,
-    inflection_weights,
-    load_checkpoint,
-    make_model,
-    masked_argmax,
-    save_checkpoint,
-)
+from rimbench.policies.checkpoint import count_parameters, load_checkpoint, save_checkpoint
+from rimbench.policies.config import CONFIGS
+from rimbench.policies.inference import CollisionMask, masked_argmax
+from rimbench.policies.losses import action_accuracy, inflection_coefficient, inflection_weights
+from rimbench.policies.registry import make_model
 from rimbench.policies.recurrent import GRUPolicyNet
 from rimbench.policies.rim import RIM
 
@@ -184,7 +177,7 @@ def test_loss_terms_and_weighting():
     acts = torch.tensor([[1, 2, 3]])
     w = torch.tensor([[1.0, 3.0, 1.0]])
     m = torch.tensor([[True, True, False]])
-    from rimbench.policies.models import action_loss
+    from rimbench.policies.losses import action_loss
     ce = torch.nn.functional.cross_entropy(logits[0], acts[0], reduction="none")
     assert torch.allclose(action_loss(logits, acts, w, m), (ce[0] + 3 * ce[1]) / 4)
 

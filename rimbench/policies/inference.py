@@ -1,0 +1,183 @@
+"""What the learned policies apply at inference around the model's logits: the reference
+card's collision rule (`CollisionMask`, `masked_argmax`), the real-robot lidar rule
+(`LidarGuard`), and the per-slot model state of a batch of envs (`select_state`,
+`assign_state`, `extend_state`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from rimbench.tasks.actions import Action
+
+# Actions that move or turn the base: the only ones that can "collide" (pose unchanged).
+POSE_ACTIONS = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
+
+
+def masked_argmax(logits, blocked: set[int] | Sequence[set[int]] = frozenset()):
+    """The best action not in `blocked`. logits (A,) -> int; (B, A) -> LongTensor (B,).
+
+    `blocked` is one set (for every row) or one set per row. If every action were blocked
+    the plain argmax is returned (cannot happen with the collision rule: stop never blocks).
+    """
+    x = torch.as_tensor(logits)
+    single = x.dim() == 1
+    x = x.reshape(1, -1) if single else x
+    sets = [blocked] * x.shape[0] if isinstance(blocked, (set, frozenset)) else list(blocked)
+    out = []
+    for row, bl in zip(x, sets):
+        row = row.clone()
+        idx = [int(a) for a in bl if 0 <= int(a) < row.numel()]
+        if idx and len(set(idx)) < row.numel():
+            row[idx] = float("-inf")
+        out.append(int(torch.argmax(row)))
+    return out[0] if single else torch.tensor(out, dtype=torch.long)
+
+
+class CollisionMask:
+    """The reference card's collision rule at inference, per environment slot.
+
+    If the last move/turn did not change the pose (a collision), that action is masked to
+    -inf and the next best action is taken from the *same* logits (the model is not run
+    again); masks accumulate while collisions continue and reset after a successful move.
+    On a collision step the policy wrapper must not advance the step counter or the
+    previous action fed to the model.
+
+        cm = CollisionMask(num_envs)
+        a = cm.choose(i, logits)           # argmax over unblocked actions, remembered
+        ...env step...
+        if cm.record(i, moved):            # True: collision -> choose again from the same logits
+            a = cm.choose(i, logits)
+    """
+
+    def __init__(self, num_envs: int = 1):
+        self.blocked: list[set[int]] = [set() for _ in range(num_envs)]
+        self.last_action: list[int | None] = [None] * num_envs
+
+    def grow(self, num_envs: int) -> None:
+        """Add slots up to `num_envs` (nothing blocked, no last action)."""
+        while len(self.blocked) < num_envs:
+            self.blocked.append(set())
+            self.last_action.append(None)
+
+    def reset(self, index: int | None = None) -> None:
+        for i in (range(len(self.blocked)) if index is None else [index]):
+            self.blocked[i] = set()
+            self.last_action[i] = None
+
+    def choose(self, index: int, logits, also: frozenset[int] = frozenset()) -> int:
+        """The best action not blocked (nor in `also`), remembered as the slot's last action."""
+        a = masked_argmax(logits, self.blocked[index] | also)
+        self.last_action[index] = a
+        return a
+
+    def record(self, index: int, moved: bool) -> bool:
+        """After the env step: was the last action a move/turn that left the pose unchanged?"""
+        a = self.last_action[index]
+        if a in POSE_ACTIONS and not moved:
+            self.blocked[index].add(a)
+            return True
+        if a in POSE_ACTIONS:
+            self.blocked[index].clear()
+        return False
+
+    @staticmethod
+    def pose_changed(before, after, tol: float = 1e-4) -> bool:
+        """Did (x, y, heading) change by more than tol (heading compared on the circle)?"""
+        b = [float(v) for v in before]
+        c = [float(v) for v in after]
+        dpos = max(abs(b[0] - c[0]), abs(b[1] - c[1]))
+        dh = abs(math.atan2(math.sin(b[2] - c[2]), math.cos(b[2] - c[2]))) if len(b) > 2 else 0.0
+        return dpos > tol or dh > tol
+
+
+class LidarGuard:
+    """Vetoes move_forward while the 2D lidar sees an obstacle in the robot's path.
+
+    A return counts when it lies ahead, within the footprint's half-width of the heading
+    line, closer than `range_m` (measured from the lidar, along the heading). On a veto the
+    next best action is taken from the same logits; while the vetoes go on, the turn first
+    chosen is kept, so the robot turns away from the obstacle instead of swinging between
+    left and right (the model tends to want forward again after each turn).
+    """
+
+    def __init__(self, angles, radius: float, range_m: float = 0.5, num_envs: int = 1):
+        a = np.asarray(angles, np.float64)
+        self.cos, self.sin = np.cos(a), np.sin(a)
+        self.radius, self.range_m = float(radius), float(range_m)
+        self.turn: list[int | None] = [None] * num_envs
+
+    def grow(self, num_envs: int) -> None:
+        self.turn += [None] * (num_envs - len(self.turn))
+
+    def reset(self, index: int) -> None:
+        self.turn[index] = None
+
+    def blocked(self, ranges) -> bool:
+        r = np.asarray(ranges, np.float64)
+        ahead = np.isfinite(r) & (self.cos > 0)
+        along, across = r[ahead] * self.cos[ahead], r[ahead] * self.sin[ahead]
+        return bool(((along < self.range_m) & (np.abs(across) < self.radius)).any())
+
+    def filter(self, index: int, action: int, ranges, logits, mask,
+               withheld: frozenset[int] = frozenset()) -> int:
+        """The action to take instead of `action` (chosen by `mask` from `logits`, never one
+        of `withheld`)."""
+        if not self.blocked(ranges):
+            self.turn[index] = None
+            return action
+        if action != Action.MOVE_FORWARD:
+            return action
+        keep = self.turn[index]
+        if keep is not None and keep not in mask.blocked[index]:
+            mask.last_action[index] = keep
+            return keep
+        action = mask.choose(index, logits, also=withheld | {int(Action.MOVE_FORWARD)})
+        self.turn[index] = action if action in (Action.TURN_LEFT, Action.TURN_RIGHT) else None
+        return action
+
+
+# ----------------------------------------------------------------------------- per-slot model state
+# a tensor (B, ...) with the batch in dimension `dim`, or a tuple of them (the episodic history)
+
+def select_state(state, idx, dim: int):
+    """The state of slots idx."""
+    index = torch.as_tensor(idx, dtype=torch.long)
+    if isinstance(state, tuple):
+        return tuple(s.index_select(0, index) for s in state)
+    return state.index_select(dim, index)
+
+
+def assign_state(state, idx, new, dim: int):
+    """Write the new state of slots idx back; the episodic history may have grown by one."""
+    index = torch.as_tensor(idx, dtype=torch.long)
+    if isinstance(state, tuple):
+        out = []
+        for old, upd in zip(state, new):
+            if upd.shape[1] > old.shape[1]:   # grown history: pad everyone, others invalid
+                pad = upd.shape[1] - old.shape[1]
+                old = torch.cat([old, old.new_zeros(old.shape[0], pad, *old.shape[2:])], 1)
+            old = old.clone()
+            old[index] = upd
+            out.append(old)
+        return tuple(out)
+    return state.index_copy(dim, index, new)
+
+
+def extend_state(model, state, batch: int):
+    """The state with new slots at the model's initial state, up to `batch` slots."""
+    extra = batch - (state[0].shape[0] if isinstance(state, tuple) else state.shape[model.state_batch_dim])
+    if extra <= 0:
+        return state
+    init = model.initial_state(extra)
+    if isinstance(state, tuple):
+        out = []
+        for s, e in zip(state, init):
+            if e.shape[1] < s.shape[1]:
+                e = torch.cat([e, e.new_zeros(extra, s.shape[1] - e.shape[1], *e.shape[2:])], 1)
+            out.append(torch.cat([s, e], 0))
+        return tuple(out)
+    return torch.cat([state, init], model.state_batch_dim)
