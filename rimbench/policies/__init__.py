@@ -14,7 +14,7 @@ from rimbench.policies.base import (
     policy_needs,
     register_policy,
 )
-from rimbench.policies.fbe import FBEPolicy
+from rimbench.policies.fbe import FBEConfig, FBEPolicy
 from rimbench.policies.oracle import OraclePolicy
 from rimbench.policies.random import RandomPolicy
 
@@ -27,4 +27,4 @@ register_policy("gru", "rimbench.policies.learned:GRUPolicy")
 register_policy("episodic", "rimbench.policies.learned:EpisodicPolicy")
 
 __all__ = ["NEEDS", "Policy", "PolicyContext", "make_policy", "policy_class", "policy_names",
-           "policy_needs", "register_policy", "RandomPolicy", "OraclePolicy", "FBEPolicy"]
+           "policy_needs", "register_policy", "RandomPolicy", "OraclePolicy", "FBEConfig", "FBEPolicy"]

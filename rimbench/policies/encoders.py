@@ -170,7 +170,9 @@ class SmallCNNConfig:
     strides: tuple[int, ...] = (4, 2, 2, 2, 1)
     rgb_dim: int = 256            # a final 1x1 conv widens the tower when != rgb_channels[-1]
     depth_dim: int = 128
-    norm: str = "batch"           # "batch" (BatchNorm, running statistics when frozen) or "group"
+    # "batch" (BatchNorm, running statistics when frozen) or "group" (GroupNorm: its pooled
+    # features lost most differences between frames, and pretraining stalled)
+    norm: str = "batch"
     groups: int = 8               # GroupNorm groups (norm="group")
     input_size: tuple[int, int] = (120, 160)           # H, W
     depth_range: tuple[float, float] = (0.5, 5.0)      # depth is divided by depth_range[1]

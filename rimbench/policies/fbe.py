@@ -41,6 +41,7 @@ in line of sight on the map. An initial 360 deg spin builds the first map.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass, field
@@ -160,38 +161,63 @@ class SlotMap:
     rng: np.random.Generator | None = None     # this episode's draws (tie-breaking turns)
 
 
+@dataclass
+class PlanGrid:
+    """One plan's coarse grid (2 x 2 fine cells) over the fine-cell window (i0, i1, j0, j1)."""
+
+    window: tuple[int, int, int, int]
+    trav: np.ndarray              # traversable coarse cells
+    dist: np.ndarray              # path length (m) from the robot, inf where unreachable
+    pred: np.ndarray              # Dijkstra predecessors (flat coarse indices)
+    start: int                    # the robot's flat coarse index
+
+
+@dataclass(frozen=True)
+class FBEConfig:
+    """FBE's options (lengths in metres)."""
+
+    cell_size: float = 0.05                 # fine map cells
+    map_size: float = 64.0                  # side of the square map centred on the start
+    obstacle_heights: tuple[float, float] = (0.1, 1.5)   # above the floor
+    robot_radius: float | None = None       # None: the context's
+    stop_distance: float = 0.8              # stop this close to a goal cell (in view or sight)
+    approach_distance: float = 0.75         # a goal's approach cells lie within this
+    lookahead: float = 0.5                  # the waypoint: the farthest path point within this
+    min_frontier_cells: int = 5             # smaller frontier clusters are ignored
+    frontier_reach: float = 0.5             # a frontier target this close is reached
+    blacklist_radius: float = 0.5           # disk given up around a reached/abandoned target
+    hysteresis: float = 1.0                 # keep the current frontier unless another is this much better
+    min_goal_pixels: int = 2                # goal pixels a frame needs to mark goal cells
+    pixel_stride: int | None = None         # depth pixels used; None: about 160 per row
+    initial_spin: bool = True               # a 360 deg spin first
+    margin: float = 1.0                     # planning window beyond the explored bounding box
+
+
 class FBEPolicy(Policy):
     name = "fbe"
     needs = frozenset({"semantic"})
 
-    def __init__(self, context: PolicyContext, cell_size: float = 0.05, map_size: float = 64.0,
-                 obstacle_heights: tuple[float, float] = (0.1, 1.5),
-                 robot_radius: float | None = None, stop_distance: float = 0.8,
-                 approach_distance: float = 0.75, lookahead: float = 0.5,
-                 min_frontier_cells: int = 5, frontier_reach: float = 0.5,
-                 blacklist_radius: float = 0.5, hysteresis: float = 1.0,
-                 min_goal_pixels: int = 2, pixel_stride: int | None = None,
-                 initial_spin: bool = True, margin: float = 1.0):
+    def __init__(self, context: PolicyContext, config: FBEConfig | None = None, **options):
+        """`config`, or FBEConfig's fields as keyword options (both: the options override)."""
         self.context = context
+        unknown = sorted(set(options) - {f.name for f in dataclasses.fields(FBEConfig)})
+        if unknown:
+            raise RimbenchError(f"fbe: unknown option(s) {', '.join(unknown)}")
+        c = self.config = dataclasses.replace(config or FBEConfig(), **options)
         camera = context.camera
         if camera.height_m is None:
             raise RimbenchError("fbe needs the camera height: give the CameraSpec a height_m "
                                 "(PolicyContext.from_benchmark measures it)")
-        if not 0.01 <= cell_size <= 0.5 or map_size < 4 * cell_size:
-            raise RimbenchError(f"fbe: cell_size={cell_size} m must be in 0.01..0.5 and "
-                                f"map_size={map_size} m hold a few cells")
-        self.res = float(cell_size)
-        self.n = 2 * int(math.ceil(map_size / self.res / 2))       # even, for 2x2 coarsening
+        if not 0.01 <= c.cell_size <= 0.5 or c.map_size < 4 * c.cell_size:
+            raise RimbenchError(f"fbe: cell_size={c.cell_size} m must be in 0.01..0.5 and "
+                                f"map_size={c.map_size} m hold a few cells")
+        self.res = float(c.cell_size)
+        self.n = 2 * int(math.ceil(c.map_size / self.res / 2))       # even, for 2x2 coarsening
         self.half = self.n * self.res / 2
-        self.heights = tuple(float(h) for h in obstacle_heights)
-        self.radius = float(context.robot_radius if robot_radius is None else robot_radius)
-        self.stop_distance, self.approach_distance = float(stop_distance), float(approach_distance)
-        self.lookahead, self.min_frontier_cells = float(lookahead), int(min_frontier_cells)
-        self.frontier_reach, self.blacklist_radius = float(frontier_reach), float(blacklist_radius)
-        self.hysteresis, self.min_goal_pixels = float(hysteresis), int(min_goal_pixels)
-        self.initial_spin, self.margin = bool(initial_spin), float(margin)
+        self.heights = tuple(float(h) for h in c.obstacle_heights)
+        self.radius = float(context.robot_radius if c.robot_radius is None else c.robot_radius)
         self.turn = math.radians(context.turn_angle_deg)
-        stride = pixel_stride or max(1, camera.width // 160)
+        stride = c.pixel_stride or max(1, camera.width // 160)
         self.rows, self.cols, self.ray_a, self.ray_b = camera_rays(camera, stride)
         self.near, self.far = camera.depth_range
         # Plans inflate obstacles by the robot radius; when nothing is reachable that way (a
@@ -200,10 +226,10 @@ class FBEPolicy(Policy):
         # full radius on the fine map either way.
         self.inflate_kernels = (disk_kernel(self.radius / self.res),
                                 disk_kernel(max(self.radius / 2, self.res) / self.res))
-        self.blacklist_kernel = disk_kernel(self.blacklist_radius / self.res)
+        self.blacklist_kernel = disk_kernel(c.blacklist_radius / self.res)
         self.slots: dict[int, SlotMap] = {}
         self.step_seconds = deque(maxlen=100000)   # per-slot act() wall times (s)
-        self.debug: dict = {}                   # the last plan's arrays (window, trav, dist, ...)     # per-slot act() wall time, for benchmarks
+        self.debug: dict = {}                      # the last plan's arrays (window, trav, dist, ...)
 
     # -- episode bookkeeping -----------------------------------------------------------------
     def reset(self, index: int, objectgoal: int, seed=None) -> None:
@@ -218,7 +244,7 @@ class FBEPolicy(Policy):
         self.slots[index] = SlotMap(goal=int(objectgoal), obstacle=maps[0], explored=maps[1],
                                     goal_cells=maps[2], blacklist=maps[3], goal_ban=maps[4],
                                     tilt_deg=float(self.context.camera.tilt_deg),
-                                    spin_left=self._spin_turns() if self.initial_spin else 0,
+                                    spin_left=self._spin_turns() if self.config.initial_spin else 0,
                                     rng=episode_rng(self.context, index, seed, salt=4729))
 
     def _spin_turns(self) -> int:
@@ -314,7 +340,7 @@ class FBEPolicy(Policy):
             sem = np.asarray(semantic).reshape(depth.shape)[self.rows, self.cols]
             goal = hit & ahead & inside & (sem == slot.goal)
             goal[goal] = ~slot.goal_ban[ci[goal], cj[goal]]
-            if int(goal.sum()) >= self.min_goal_pixels:
+            if int(goal.sum()) >= self.config.min_goal_pixels:
                 slot.goal_cells[ci[goal], cj[goal]] = True
                 slot.goal_visible = True
                 self._grow(slot, ci[goal], cj[goal])
@@ -420,7 +446,7 @@ class FBEPolicy(Policy):
                     continue
             if mode == "explore":
                 slot.target_steps += 1
-                reached = math.hypot(target_xy[0] - gps[0], target_xy[1] - gps[1]) <= self.frontier_reach
+                reached = math.hypot(target_xy[0] - gps[0], target_xy[1] - gps[1]) <= self.config.frontier_reach
                 if (reached or slot.target_steps > slot.target_budget
                         or slot.turns_in_row >= self._spin_turns()):
                     self._give_up(slot)
@@ -456,7 +482,7 @@ class FBEPolicy(Policy):
         # The farthest path point within the lookahead reachable in a straight line.
         waypoint = path[0]
         for p in path:
-            if math.hypot(p[0] - gps[0], p[1] - gps[1]) > self.lookahead:
+            if math.hypot(p[0] - gps[0], p[1] - gps[1]) > self.config.lookahead:
                 break
             if self.segment_free(slot, gps, p):
                 waypoint = p
@@ -482,12 +508,6 @@ class FBEPolicy(Policy):
         if k == 0:
             return Action.MOVE_FORWARD
         return Action.TURN_LEFT if k > 0 else Action.TURN_RIGHT
-
-    def forward_free(self, slot: SlotMap, gps, theta: float) -> bool:
-        """No mapped obstacle within the robot radius of the next forward step's sweep."""
-        step = self.context.forward_step
-        return self.segment_free(slot, gps, (gps[0] + step * math.cos(theta),
-                                             gps[1] + step * math.sin(theta)))
 
     def segment_free(self, slot: SlotMap, start, end) -> bool:
         """Sweeping the footprint from start to end brings no mapped obstacle cell within the
@@ -528,7 +548,7 @@ class FBEPolicy(Policy):
 
     def _may_stop(self, slot: SlotMap, gps) -> bool:
         nearest = self._nearest_goal(slot, gps)
-        if nearest is None or nearest[0] > self.stop_distance:
+        if nearest is None or nearest[0] > self.config.stop_distance:
             return False
         return slot.goal_visible or self._line_of_sight(slot, gps, nearest[1])
 
@@ -557,7 +577,7 @@ class FBEPolicy(Policy):
         return path_cost
 
     def _window(self, slot: SlotMap, ai: int, aj: int):
-        m = int(math.ceil(self.margin / self.res))
+        m = int(math.ceil(self.config.margin / self.res))
         i0, i1, j0, j1 = slot.bbox
         i0, i1 = min(i0, ai) - m, max(i1, ai) + m + 1
         j0, j1 = min(j0, aj) - m, max(j1, aj) + m + 1
@@ -573,11 +593,16 @@ class FBEPolicy(Policy):
 
     def _plan_with(self, slot: SlotMap, gps, kernel):
         """(mode, target (x, y), path [(x, y), ...] from the robot) or None: nothing to do."""
+        grid = self._plan_grid(slot, gps, kernel)
+        plan = self._goal_plan(slot, grid)
+        return plan if plan is not None else self._frontier_plan(slot, grid)
+
+    def _plan_grid(self, slot: SlotMap, gps, kernel) -> PlanGrid:
+        """The coarse traversability of the planning window and one Dijkstra from the robot."""
         ai, aj = (int(v) for v in self.to_cell(gps[0], gps[1]))
         ai, aj = min(max(ai, 0), self.n - 1), min(max(aj, 0), self.n - 1)
         i0, i1, j0, j1 = self._window(slot, ai, aj)
         obstacle = slot.obstacle[i0:i1, j0:j1]
-        explored = slot.explored[i0:i1, j0:j1]
         inflated = cv2.dilate(obstacle.astype(np.uint8), kernel,
                               borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
         h, w = inflated.shape
@@ -592,38 +617,51 @@ class FBEPolicy(Policy):
         dist, pred = dijkstra(grid_graph(trav), directed=False, indices=si * wc + sj,
                               return_predecessors=True)
         dist = dist.reshape(hc, wc) * 2 * self.res
+        return PlanGrid((i0, i1, j0, j1), trav, dist, pred, si * wc + sj)
 
-        def path_to(ci, cj):
-            node, start, cells = int(ci * wc + cj), si * wc + sj, []
-            while node != start and node >= 0:
-                cells.append(node)
-                node = int(pred[node])
-            cells.reverse()
-            cells = np.array(cells, np.int64)
-            fi, fj = i0 + 2 * (cells // wc) + 1, j0 + 2 * (cells % wc) + 1   # coarse centres
-            x, y = (fi * self.res - self.half), (fj * self.res - self.half)
-            return list(zip(x.tolist(), y.tolist()))
+    def _path(self, grid: PlanGrid, ci, cj) -> list:
+        """World (x, y) of the coarse cells' centres on the path from the robot to (ci, cj)."""
+        i0, j0, wc = grid.window[0], grid.window[2], grid.trav.shape[1]
+        node, cells = int(ci * wc + cj), []
+        while node != grid.start and node >= 0:
+            cells.append(node)
+            node = int(grid.pred[node])
+        cells.reverse()
+        cells = np.array(cells, np.int64)
+        fi, fj = i0 + 2 * (cells // wc) + 1, j0 + 2 * (cells % wc) + 1   # coarse centres
+        x, y = (fi * self.res - self.half), (fj * self.res - self.half)
+        return list(zip(x.tolist(), y.tolist()))
 
-        # Goal known and reachable: head for the nearest approach cell.
+    def _goal_plan(self, slot: SlotMap, grid: PlanGrid):
+        """Goal known and reachable: head for the nearest approach cell (else None)."""
+        i0, i1, j0, j1 = grid.window
         goal = slot.goal_cells[i0:i1, j0:j1]
-        if goal.any():
-            dt = cv2.distanceTransform((~goal).astype(np.uint8), cv2.DIST_L2, 5) * self.res
-            approach = (dt <= self.approach_distance).reshape(h // 2, 2, w // 2, 2).any(axis=(1, 3))
-            approach &= trav & np.isfinite(dist)
-            if approach.any():
-                cost = np.where(approach, dist, np.inf)
-                ci, cj = np.unravel_index(int(np.argmin(cost)), cost.shape)
-                if slot.mode != "goal":
-                    slot.goal_steps = 0
-                    slot.goal_budget = (int(3 * cost[ci, cj] / self.context.forward_step)
-                                        + 2 * self._spin_turns())
-                slot.target = None
-                xy = ((i0 + 2 * ci + 1) * self.res - self.half, (j0 + 2 * cj + 1) * self.res - self.half)
-                return "goal", xy, path_to(ci, cj)
+        if not goal.any():
+            return None
+        h, w = goal.shape
+        dt = cv2.distanceTransform((~goal).astype(np.uint8), cv2.DIST_L2, 5) * self.res
+        approach = (dt <= self.config.approach_distance).reshape(h // 2, 2, w // 2, 2).any(axis=(1, 3))
+        approach &= grid.trav & np.isfinite(grid.dist)
+        if not approach.any():
+            return None
+        cost = np.where(approach, grid.dist, np.inf)
+        ci, cj = np.unravel_index(int(np.argmin(cost)), cost.shape)
+        if slot.mode != "goal":
+            slot.goal_steps = 0
+            slot.goal_budget = (int(3 * cost[ci, cj] / self.context.forward_step)
+                                + 2 * self._spin_turns())
+        slot.target = None
+        xy = ((i0 + 2 * ci + 1) * self.res - self.half, (j0 + 2 * cj + 1) * self.res - self.half)
+        return "goal", xy, self._path(grid, ci, cj)
 
-        # Otherwise the nearest frontier cluster.
+    def _frontier_plan(self, slot: SlotMap, grid: PlanGrid):
+        """The best frontier cluster's representative, kept with hysteresis (None: no frontier)."""
+        i0, i1, j0, j1 = grid.window
+        dist = grid.dist
+        obstacle, explored = slot.obstacle[i0:i1, j0:j1], slot.explored[i0:i1, j0:j1]
+        h, w = obstacle.shape
         frontier = frontier_mask(explored, obstacle) & ~slot.blacklist[i0:i1, j0:j1]
-        _, clusters = frontier_clusters(frontier, self.min_frontier_cells)
+        _, clusters = frontier_clusters(frontier, self.config.min_frontier_cells)
         self.debug.update(dist=dist, frontier=frontier)
         best = None
         current = None
@@ -648,7 +686,7 @@ class FBEPolicy(Policy):
         if best is None:
             slot.target = None
             return None
-        if current is not None and np.isfinite(current[1]) and current[2] <= best[2] + self.hysteresis:
+        if current is not None and np.isfinite(current[1]) and current[2] <= best[2] + self.config.hysteresis:
             chosen = current
         else:
             chosen = best
@@ -658,4 +696,4 @@ class FBEPolicy(Policy):
                 slot.target_budget = int(3 * best[1] / self.context.forward_step) + 2 * self._spin_turns()
         ti, tj = chosen[0]
         xy = tuple(float(v) for v in self.to_world(ti, tj))
-        return "explore", xy, path_to((ti - i0) // 2, (tj - j0) // 2)
+        return "explore", xy, self._path(grid, (ti - i0) // 2, (tj - j0) // 2)

@@ -194,7 +194,7 @@ class _Learner:
 
     def __init__(self, checkpoint: str, context):
         from rimbench.policies.base import make_policy
-        from rimbench.policies.models import read_checkpoint_meta
+        from rimbench.policies.checkpoint import read_checkpoint_meta
 
         kind = read_checkpoint_meta(checkpoint)["kind"]
         self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
@@ -260,7 +260,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     learner_sha256 = ""
     if learner:
         from rimbench.io import file_sha256
-        from rimbench.policies.models import read_checkpoint_meta
+        from rimbench.policies.checkpoint import read_checkpoint_meta
 
         read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
         learner_sha256 = file_sha256(learner)
@@ -569,7 +569,7 @@ class DemoSet:
 
     def stats(self) -> dict:
         """Counts, success, path statistics and the inflection coefficient of the set."""
-        from rimbench.policies.models import inflection_coefficient
+        from rimbench.policies.losses import inflection_coefficient
 
         eps = self.episodes
         steps = sum(len(e) for e in eps)

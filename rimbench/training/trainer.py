@@ -107,7 +107,7 @@ BLIND_MODES = ("keep", "mask", "drop")
 
 def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
                        blind: str = "keep") -> list[Sequence]:
-    from rimbench.policies.models import inflection_weights
+    from rimbench.policies.losses import inflection_weights
 
     if blind not in BLIND_MODES:
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
@@ -205,7 +205,9 @@ def _swap_pass(model, batch: dict, out: dict, other: torch.Tensor, state):
     stop, steps whose argmax changed, the carried state). The loss is -log(1 - p(stop)) at
     the demos' stop steps, weighted and normalised as L_AP, so that at goal_swap = 1 the
     swapped stop counts as much as the real one."""
-    from rimbench.policies.models import STOP, detach_state, episode_weighted_mean
+    from rimbench.policies.layers import detach_state
+    from rimbench.policies.losses import episode_weighted_mean
+    from rimbench.policies.models import STOP
 
     out_swap = model.forward_window(dict(batch, objectgoal=other), state, aux=False)
     at_stop = (batch["action"] == STOP) & batch["mask"]
@@ -234,7 +236,8 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
     ignores the goal), "swap_changed" the steps where its argmax differs from the true
     goal's, and `goal_swap` > 0 weighs its loss (the "goal_swap" sum) into the total.
     """
-    from rimbench.policies.models import STOP, detach_state
+    from rimbench.policies.layers import detach_state
+    from rimbench.policies.models import STOP
 
     if goal_swap > 0 and swap_rng is None:
         raise RimbenchError("run_batch: goal_swap needs swap_rng to draw the swapped goals")
@@ -417,7 +420,8 @@ def export_checkpoint(source, target) -> Path:
     """The checkpoint that ships: the inference model only (RIM's auxiliary heads are training
     losses; the 2 x 48 x 48 map head alone is most of a cpu-small RIM) in float16 (loading
     casts back). The training config stays in the metadata as extra["trained_config"]."""
-    from rimbench.policies.models import load_checkpoint, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
 
     trained = load_checkpoint(source)
     config = dataclasses.replace(trained.config, aux_visual=False, aux_map=False, aux_semantic=False)
@@ -440,7 +444,9 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
     """Train `policy` (rim, gru, episodic) on a DemoSet (or its folder); -> best checkpoint path."""
     from tqdm import tqdm
 
-    from rimbench.policies.models import ModelConfig, get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.config import ModelConfig, get_config
+    from rimbench.policies.registry import make_model, model_kinds
     from rimbench.resources import source_revision
     from rimbench.training.demos import DemoSet
 

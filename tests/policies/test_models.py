@@ -458,6 +458,70 @@ def test_collision_mask_rule():
     assert CollisionMask.pose_changed((0, 0, 3.14159), (0, 0, -3.14159), tol=1e-3) is False
 
 
+# --------------------------------------------------------------------------- registry
+
+def test_model_registry():
+    from rimbench.policies.registry import kind_of, model_class, model_kinds, register_model
+
+    assert model_kinds() == KINDS
+    assert [model_class(k) for k in KINDS] == [RIM, GRUPolicyNet, EpisodicTransformer]
+    assert kind_of(make_model("gru", TINY)) == "gru"
+    with pytest.raises(RimbenchError, match="unknown model kind"):
+        make_model("transformer-xl", TINY)
+    with pytest.raises(RimbenchError, match="already registered"):
+        register_model("rim")(type("OtherRIM", (RIM,), {}))
+    with pytest.raises(RimbenchError, match="not a registered"):
+        kind_of(torch.nn.Linear(2, 2))
+
+
+def test_listing_model_kinds_imports_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys; from rimbench.policies.registry import model_kinds; model_kinds(); "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_policies_have_no_import_cycles():
+    """Module-level imports among rimbench.policies.* form no cycle (the registry finds the
+    model modules at run time, not through an import)."""
+    import ast
+    from pathlib import Path
+
+    import rimbench.policies as package
+
+    root = Path(package.__file__).parent
+    graph = {}
+    for path in root.glob("*.py"):
+        name = f"rimbench.policies.{path.stem}"
+        tree = ast.parse(path.read_text())
+        graph[name] = {node.module for node in tree.body if isinstance(node, ast.ImportFrom)
+                       and (node.module or "").startswith("rimbench.policies.")}
+    done, stack = set(), []
+
+    def visit(node):
+        assert node not in stack, f"import cycle: {' -> '.join(stack[stack.index(node):] + [node])}"
+        if node in done or node not in graph:
+            return
+        stack.append(node)
+        for dep in graph[node]:
+            visit(dep)
+        stack.pop()
+        done.add(node)
+
+    for node in graph:
+        visit(node)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_shipped_checkpoints_load(kind):
+    from rimbench.resources import data_path
+
+    model = load_checkpoint(data_path("baselines", "checkpoints", f"{kind}-cpu-small.safetensors"), kind)
+    assert type(model) is dict(zip(KINDS, (RIM, GRUPolicyNet, EpisodicTransformer)))[kind]
+
+
 # --------------------------------------------------------------------------- configs
 
 def test_paper_config_and_parameter_counts():

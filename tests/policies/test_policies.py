@@ -232,6 +232,17 @@ def test_fbe_plans_towards_frontier_and_marks_collisions():
     assert np.any((x > 0.15) & (x < 0.35) & (np.abs(y) < 0.15))
 
 
+def test_fbe_options_are_its_config():
+    from rimbench.policies.fbe import FBEConfig
+
+    by_keyword = make_policy("fbe", context(), initial_spin=False, lookahead=0.7)
+    by_config = FBEPolicy(context(), FBEConfig(initial_spin=False, lookahead=0.7))
+    assert by_keyword.config == by_config.config == FBEConfig(initial_spin=False, lookahead=0.7)
+    assert FBEPolicy(context(), FBEConfig(lookahead=0.7), lookahead=0.9).config.lookahead == 0.9
+    with pytest.raises(RimbenchError, match="unknown option"):
+        make_policy("fbe", context(), look_ahead=0.7)
+
+
 def test_fbe_stops_when_nothing_is_left():
     policy = make_policy("fbe", context(), initial_spin=False)
     policy.reset(0, 0)

@@ -373,7 +373,7 @@ def test_policy_at_inference_sees_what_it_was_trained_on(kind, demo_dir, checkpo
     step counter, and the same memory carried from step to step."""
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
-    from rimbench.policies.models import detach_state
+    from rimbench.policies.layers import detach_state
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.env import ObjectNavEnv
     from rimbench.tasks.episodes import generate_episode_set
@@ -497,7 +497,8 @@ def test_stop_gate_stops_only_when_the_detector_sees_the_goal(checkpoints, tmp_p
     it says it is not; a checkpoint without a detector is refused."""
     import dataclasses
 
-    from rimbench.policies.models import load_checkpoint, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
 
     plain = load_checkpoint(checkpoints["gru"])
     config = dataclasses.replace(plain.config, goal_detector=True)
@@ -529,7 +530,8 @@ def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_
     (category 3) over the presence fraction; without the frame it is refused."""
     import dataclasses
 
-    from rimbench.policies.models import load_checkpoint, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
 
     plain = load_checkpoint(checkpoints["gru"])
     config = dataclasses.replace(plain.config, goal_detector=True, detector_source="ground-truth")
@@ -576,7 +578,7 @@ def test_default_checkpoints_are_per_benchmark(monkeypatch, tmp_path):
 def test_exported_checkpoint_is_small_and_acts_the_same(checkpoints, tmp_path):
     from safetensors.torch import load_file
 
-    from rimbench.policies.models import load_checkpoint
+    from rimbench.policies.checkpoint import load_checkpoint
     from rimbench.training.trainer import export_checkpoint
 
     src = checkpoints["rim"]
