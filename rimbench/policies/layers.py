@@ -14,6 +14,7 @@ step embedding, the transformer encoder, and `PolicyNet`, the models' common bas
 - `PositionalEncoderLayer` / `PositionalEncoder`: a post-LN transformer encoder layer (GELU,
   dropout) in which a position vector is added to the queries and keys, not the values, in
   every layer.
+- `PolicyNet`: one inference step through `forward_window`, and the loss.
 """
 
 from __future__ import annotations
@@ -210,6 +211,7 @@ class PositionalEncoder(nn.Module):
         for layer in self.layers:
             x = layer(x, pos, attn_mask)
         return x
+
 
 # ----------------------------------------------------------------------------- the models' base
 

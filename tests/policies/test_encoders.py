@@ -408,6 +408,8 @@ def test_pretrain_command_errors_are_one_line(tmp_path):
 
 
 def test_safetensors_header_parsing_is_strict():
-    assert enc._safetensors_header(b"") is None
-    assert enc._safetensors_header(struct.pack("<Q", 2) + b"{}") == {}
-    assert enc._safetensors_header(struct.pack("<Q", 999) + b"{}") is None
+    from rimbench.policies.checkpoint import safetensors_header
+
+    assert safetensors_header(b"") is None
+    assert safetensors_header(struct.pack("<Q", 2) + b"{}") == {}
+    assert safetensors_header(struct.pack("<Q", 999) + b"{}") is None
