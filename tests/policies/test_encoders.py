@@ -145,7 +145,9 @@ def test_bad_files_are_one_line_errors(small, tmp_path):
 def test_wrong_kind_files_are_refused(tmp_path):
     from safetensors.torch import save as st_save
 
-    from rimbench.policies.models import CONFIGS, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import save_checkpoint
+    from rimbench.policies.config import CONFIGS
+    from rimbench.policies.registry import make_model
 
     policy = save_checkpoint(tmp_path / "policy.safetensors", make_model("gru", CONFIGS["tiny"]),
                              CONFIGS["tiny"])
@@ -406,6 +408,8 @@ def test_pretrain_command_errors_are_one_line(tmp_path):
 
 
 def test_safetensors_header_parsing_is_strict():
-    assert enc._safetensors_header(b"") is None
-    assert enc._safetensors_header(struct.pack("<Q", 2) + b"{}") == {}
-    assert enc._safetensors_header(struct.pack("<Q", 999) + b"{}") is None
+    from rimbench.policies.checkpoint import safetensors_header
+
+    assert safetensors_header(b"") is None
+    assert safetensors_header(struct.pack("<Q", 2) + b"{}") == {}
+    assert safetensors_header(struct.pack("<Q", 999) + b"{}") is None
