@@ -178,6 +178,32 @@ def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike
     if not path.is_file():
         raise RimbenchError(f"{path}: URDF file not found")
     packages = {k: Path(v) for k, v in (package_dirs or {}).items()}
+    robot = _parse_robot(path)
+    _check_xacro(robot, path)
+    links = _links(robot, path)
+    root = _root_link(links, _joint_tree(robot, links, path), path)
+    mesh_files = _mesh_files(links, path, packages)
+    _check_values(robot, path)
+    try:
+        model = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
+                                   filename_handler=lambda fname: str(mesh_files.get(fname, fname)))
+    except Exception as exc:  # yourdfpy raises many types on bad attribute values
+        raise RimbenchError(f"{path}: could not parse URDF: {type(exc).__name__}: {exc}") from None
+
+    parent_joint, child_joints = {}, {}
+    for joint in model.robot.joints:
+        parent_joint[joint.child] = joint
+        child_joints.setdefault(joint.parent, []).append(joint)
+    return RobotDescription(path=path, urdf=model, root_link=root, parent_joint=parent_joint,
+                            child_joints=child_joints, mesh_files=mesh_files)
+
+
+def _where(path: Path, element) -> str:
+    return f"{path}:{element.sourceline}"
+
+
+def _parse_robot(path: Path):
+    """The <robot> element of a well-formed URDF file."""
     try:
         tree = etree.parse(str(path))
     except etree.XMLSyntaxError as exc:
@@ -188,56 +214,67 @@ def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike
     if robot.tag != "robot":
         raise RimbenchError(f"{path}:{robot.sourceline}: malformed URDF: root element is "
                             f"<{robot.tag}>, expected <robot>")
-    _check_xacro(robot, path)
+    return robot
 
-    def where(element) -> str:
-        return f"{path}:{element.sourceline}"
 
+def _links(robot, path: Path) -> dict:
+    """Link name -> its <link> element, each named once."""
     links = {}
     for link in robot.findall("link"):
         name = link.get("name")
         if not name:
-            raise RimbenchError(f"{where(link)}: <link> without a name")
+            raise RimbenchError(f"{_where(path, link)}: <link> without a name")
         if name in links:
-            raise RimbenchError(f"{where(link)}: link '{name}' defined twice")
+            raise RimbenchError(f"{_where(path, link)}: link '{name}' defined twice")
         links[name] = link
+    return links
 
+
+def _joint_tree(robot, links: dict, path: Path) -> dict[str, list[str]]:
+    """Parent link -> child links, from joints of a supported type between defined links,
+    each child with one parent joint."""
     parents: dict[str, str] = {}          # child link -> parent joint name
     edges: dict[str, list[str]] = {}      # parent link -> child links
     for joint in robot.findall("joint"):
+        where = _where(path, joint)
         name = joint.get("name")
         jtype = joint.get("type")
         if not name:
-            raise RimbenchError(f"{where(joint)}: <joint> without a name")
+            raise RimbenchError(f"{where}: <joint> without a name")
         if jtype in UNSUPPORTED_JOINT_TYPES:
-            raise RimbenchError(f"{where(joint)}: joint '{name}': joint type '{jtype}' is not "
+            raise RimbenchError(f"{where}: joint '{name}': joint type '{jtype}' is not "
                                 f"supported (supported: {', '.join(SUPPORTED_JOINT_TYPES)})")
         if jtype not in SUPPORTED_JOINT_TYPES:
-            raise RimbenchError(f"{where(joint)}: joint '{name}': unknown joint type '{jtype}' "
+            raise RimbenchError(f"{where}: joint '{name}': unknown joint type '{jtype}' "
                                 f"(supported: {', '.join(SUPPORTED_JOINT_TYPES)})")
         ends = {}
         for end in ("parent", "child"):
             element = joint.find(end)
             link_name = element.get("link") if element is not None else None
             if not link_name:
-                raise RimbenchError(f"{where(joint)}: joint '{name}' has no <{end} link=...>")
+                raise RimbenchError(f"{where}: joint '{name}' has no <{end} link=...>")
             if link_name not in links:
-                raise RimbenchError(f"{where(joint)}: joint '{name}': {end} link '{link_name}' "
+                raise RimbenchError(f"{where}: joint '{name}': {end} link '{link_name}' "
                                     f"is not defined")
             ends[end] = link_name
         child = ends["child"]
         if child in parents:
-            raise RimbenchError(f"{where(joint)}: joint '{name}': kinematic loop: link '{child}' "
+            raise RimbenchError(f"{where}: joint '{name}': kinematic loop: link '{child}' "
                                 f"already has parent joint '{parents[child]}'")
         if jtype in ("revolute", "prismatic"):
             limit = joint.find("limit")
             if limit is None or limit.get("lower") is None or limit.get("upper") is None:
-                raise RimbenchError(f"{where(joint)}: {jtype} joint '{name}' needs "
+                raise RimbenchError(f"{where}: {jtype} joint '{name}' needs "
                                     f"<limit lower=... upper=...>")
         parents[child] = name
         edges.setdefault(ends["parent"], []).append(child)
+    return edges
 
-    roots = [name for name in links if name not in parents]
+
+def _root_link(links: dict, edges: dict[str, list[str]], path: Path) -> str:
+    """The one link without a parent joint, from which every link is reached."""
+    children = {child for linked in edges.values() for child in linked}
+    roots = [name for name in links if name not in children]
     if len(roots) != 1:
         if not roots:
             raise RimbenchError(f"{path}: kinematic loop: every link has a parent joint")
@@ -252,35 +289,24 @@ def load_urdf(path: str | os.PathLike, package_dirs: dict[str, str | os.PathLike
         cut_off = sorted(set(links) - reached)
         raise RimbenchError(f"{path}: kinematic loop: links {', '.join(cut_off)} are not reachable "
                             f"from the root link '{roots[0]}'")
+    return roots[0]
 
+
+def _mesh_files(links: dict, path: Path, packages: dict[str, Path]) -> dict[str, Path]:
+    """Mesh filename as written -> the file on disk, for every visual and collision mesh."""
     mesh_files: dict[str, Path] = {}
     for link_name, link in links.items():
         for kind in ("visual", "collision"):
             for mesh in link.findall(f"{kind}/geometry/mesh"):
+                where = f"{_where(path, mesh)}: link '{link_name}' <{kind}> mesh"
                 filename = mesh.get("filename")
                 if not filename:
-                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh has no "
-                                        f"filename")
+                    raise RimbenchError(f"{where} has no filename")
                 resolved = resolve_mesh_path(filename, path.parent, packages)
                 if resolved.suffix.lower() not in MESH_EXTENSIONS:
-                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh "
-                                        f"'{filename}': unsupported mesh format "
+                    raise RimbenchError(f"{where} '{filename}': unsupported mesh format "
                                         f"(supported: {', '.join(MESH_EXTENSIONS)})")
                 if not resolved.is_file():
-                    raise RimbenchError(f"{where(mesh)}: link '{link_name}' <{kind}> mesh "
-                                        f"'{filename}' not found (looked for {resolved})")
+                    raise RimbenchError(f"{where} '{filename}' not found (looked for {resolved})")
                 mesh_files[filename] = resolved
-
-    _check_values(robot, path)
-    try:
-        model = yourdfpy.URDF.load(str(path), build_scene_graph=False, load_meshes=False,
-                                   filename_handler=lambda fname: str(mesh_files.get(fname, fname)))
-    except Exception as exc:  # yourdfpy raises many types on bad attribute values
-        raise RimbenchError(f"{path}: could not parse URDF: {type(exc).__name__}: {exc}") from None
-
-    parent_joint, child_joints = {}, {}
-    for joint in model.robot.joints:
-        parent_joint[joint.child] = joint
-        child_joints.setdefault(joint.parent, []).append(joint)
-    return RobotDescription(path=path, urdf=model, root_link=roots[0], parent_joint=parent_joint,
-                            child_joints=child_joints, mesh_files=mesh_files)
+    return mesh_files
