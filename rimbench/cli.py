@@ -12,43 +12,53 @@ from rimbench.errors import RimbenchError
 from rimbench.io import check_writable
 
 
+# The camera options: option -> (its keyword for Benchmark.camera / Embodiment.camera, type, help).
+CAMERA_OPTIONS = {
+    "--camera": ("preset", str, "camera preset (see `rimbench camera list`)"),
+    "--width": ("width", int, "image width (px)"),
+    "--height": ("height", int, "image height (px)"),
+    "--hfov": ("hfov_deg", float, "horizontal field of view (deg)"),
+    "--vfov": ("vfov_deg", float, "vertical field of view (deg)"),
+    "--camera-height": ("height_m", float, "optical centre above the floor (m)"),
+    "--tilt": ("tilt_deg", float, "pitch from the horizon (deg, negative = down)"),
+    "--mount": ("mount", str, "mount link of the camera"),
+    "--depth-min": ("depth_min", float, "near end of the depth range (m)"),
+    "--depth-max": ("depth_max", float, "far end of the depth range (m)"),
+    "--depth-noise": ("noise", click.Choice(["none", "d435"]), "depth noise model"),
+}
+
+
 def camera_options(function):
-    """--camera PRESET plus an override for every CameraSpec field."""
-    options = [
-        click.option("--camera", "camera_preset", default=None,
-                     help="camera preset (see `rimbench camera list`)"),
-        click.option("--width", type=int, help="image width (px)"),
-        click.option("--height", "image_height", type=int, help="image height (px)"),
-        click.option("--hfov", type=float, help="horizontal field of view (deg)"),
-        click.option("--vfov", type=float, help="vertical field of view (deg)"),
-        click.option("--camera-height", type=float, help="optical centre above the floor (m)"),
-        click.option("--tilt", type=float, help="pitch from the horizon (deg, negative = down)"),
-        click.option("--mount", help="mount link of the camera"),
-        click.option("--depth-min", type=float, help="near end of the depth range (m)"),
-        click.option("--depth-max", type=float, help="far end of the depth range (m)"),
-        click.option("--depth-noise", type=click.Choice(["none", "d435"]), help="depth noise model"),
-    ]
-    for option in reversed(options):
-        function = option(function)
-    return function
+    """--camera PRESET plus an override for every CameraSpec field, handed to the command as
+    one `camera` dict of the options given, in the camera resolver's keywords (preset=NAME,
+    CameraSpec fields; --depth-min/--depth-max as depth_range with None for an end not given)."""
+    @functools.wraps(function)
+    def command(*args, **kwargs):
+        given = {key: kwargs.pop(key) for key, _, _ in CAMERA_OPTIONS.values()}
+        near, far = given.pop("depth_min"), given.pop("depth_max")
+        camera = {key: value for key, value in given.items() if value is not None}
+        if near is not None or far is not None:
+            camera["depth_range"] = (near, far)
+        return function(*args, camera=camera, **kwargs)
+
+    for option, (key, kind, text) in reversed(CAMERA_OPTIONS.items()):
+        command = click.option(option, key, type=kind, default=None, help=text)(command)
+    return command
 
 
-def camera_from_options(default_preset: str, camera_preset=None, width=None, image_height=None,
-                        hfov=None, vfov=None, camera_height=None, tilt=None, mount=None,
-                        depth_min=None, depth_max=None, depth_noise=None, embodiment=None):
-    from rimbench.sim.camera import camera_preset as get_preset
+def resolve_camera_options(resolver, camera: dict, **settings):
+    """The CameraSpec `resolver` (Benchmark.camera or Embodiment.camera) makes of a command's
+    camera options; a value out of range names its option."""
+    from rimbench.sim.camera import CameraFieldError
 
-    spec = get_preset(camera_preset or default_preset)
-    if embodiment is not None:
-        # a preset for another robot keeps its height only where a height joint can reach it
-        spec = embodiment.carry_camera(spec)
-    depth_range = None
-    if depth_min is not None or depth_max is not None:
-        depth_range = (depth_min if depth_min is not None else spec.depth_range[0],
-                       depth_max if depth_max is not None else spec.depth_range[1])
-    return spec.replace(width=width, height=image_height, hfov_deg=hfov, vfov_deg=vfov,
-                        height_m=camera_height, tilt_deg=tilt, mount=mount,
-                        depth_range=depth_range, noise=depth_noise)
+    try:
+        return resolver(**camera, **settings)
+    except CameraFieldError as exc:
+        if exc.field not in camera:
+            raise
+        keys = ("depth_min", "depth_max") if exc.field == "depth_range" else (exc.field,)
+        options = [option for option, (key, _, _) in CAMERA_OPTIONS.items() if key in keys]
+        raise RimbenchError(f"{'/'.join(options)}: {exc}") from None
 
 
 def user_errors(function):
@@ -91,14 +101,13 @@ def robot_list():
 @click.option("--out", type=click.Path(dir_okay=False), default="view.png", show_default=True,
               help="PNG with the camera's RGB, its depth and a third-person view")
 @user_errors
-def robot_show(name, out, **camera):
+def robot_show(name, out, camera):
     """Render what robot NAME's camera sees and the robot itself, in an empty room."""
     from rimbench.robots.embodiment import get_embodiment
     from rimbench.sim.views import robot_view_sheet
 
     embodiment = get_embodiment(name)
-    default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
-    spec = camera_from_options(default, embodiment=embodiment, **camera)
+    spec = resolve_camera_options(embodiment.camera, camera)
     summary = robot_view_sheet(embodiment, spec, Path(out))
     click.echo(summary)
 
@@ -139,7 +148,7 @@ def scenes_generate(split):
 @click.option("--views", default=3, show_default=True, help="robot-camera views of objects")
 @click.option("--out", type=click.Path(dir_okay=False), default="map.png", show_default=True)
 @user_errors
-def scenes_show(scene, robot_name, views, out, **camera):
+def scenes_show(scene, robot_name, views, out, camera):
     """Draw a house's top-down map and a few robot-camera views.
 
     SCENE is a procedural house's seed (7) or a scene id (an imported scan's import/NAME-HASH,
@@ -149,10 +158,9 @@ def scenes_show(scene, robot_name, views, out, **camera):
 
     check_writable(out, kind="file", what="image")   # before the house is built
     embodiment = get_embodiment(robot_name)
-    default = "tiago-d435-tilt20" if embodiment.name == "tiago_dual" else "habitat"
-    spec = camera_from_options(default, embodiment=embodiment, **camera)
-    if camera.get("width") is None and camera.get("image_height") is None:
-        spec = spec.replace(width=320, height=240)
+    # views at 320x240 unless a size is asked for
+    size = None if "width" in camera or "height" in camera else (320, 240)
+    spec = resolve_camera_options(embodiment.camera, camera, size=size)
     click.echo(house_sheet(_house(scene), embodiment, spec, Path(out), views=views))
 
 
@@ -267,30 +275,6 @@ def episodes_check(benchmark_name, split, houses, full):
                f"({library_versions()})")
 
 
-def camera_overrides(robot: str, camera_preset=None, width=None, image_height=None, hfov=None,
-                     vfov=None, camera_height=None, tilt=None, mount=None, depth_min=None,
-                     depth_max=None, depth_noise=None) -> dict:
-    """CameraSpec field overrides for a benchmark's camera from the CLI's camera options."""
-    import dataclasses
-
-    from rimbench.sim.camera import camera_preset as get_preset
-
-    overrides: dict = {}
-    if camera_preset:
-        preset = get_preset(camera_preset)
-        if preset.robot != robot:
-            raise RimbenchError(f"camera preset '{camera_preset}' is for {preset.robot}, the "
-                                f"benchmark's robot is {robot}")
-        overrides = {k: v for k, v in dataclasses.asdict(preset).items()
-                     if k not in ("robot", "width", "height")}
-    fields = dict(width=width, height=image_height, hfov_deg=hfov, vfov_deg=vfov,
-                  height_m=camera_height, tilt_deg=tilt, mount=mount, noise=depth_noise)
-    overrides.update({k: v for k, v in fields.items() if v is not None})
-    if depth_min is not None or depth_max is not None:
-        overrides["depth_range"] = (depth_min, depth_max)
-    return overrides
-
-
 @main.command()
 @click.option("--policy", required=True, help="random, oracle, fbe, rim, gru, episodic or module:Class")
 @click.option("--benchmark", "benchmark_name", default="objectnav-tiago", show_default=True)
@@ -322,27 +306,20 @@ def camera_overrides(robot: str, camera_preset=None, width=None, image_height=No
                    "within the success region (rim, gru, episodic, random)")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, lidar_guard, stop_threshold, stop_gate, oracle_stop, **camera):
+        video, checkpoint, lidar_guard, stop_threshold, stop_gate, oracle_stop, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
 
     benchmark = get_benchmark(benchmark_name)
-    overrides = camera_overrides(benchmark.robot, **camera)
-    if "depth_range" in overrides:
-        near, far = overrides["depth_range"]
-        base = benchmark.camera().depth_range
-        overrides["depth_range"] = (base[0] if near is None else near, base[1] if far is None else far)
-    summary = evaluate(policy, benchmark=benchmark.name if benchmark.path is None or
-                       benchmark.path.parent.name == "tasks" else str(benchmark.path),
-                       split=split, episodes=episode_count, workers=workers,
-                       camera=overrides or None, seed=seed, out=out, episode_file=episode_file,
-                       plots=plots, video=video, oracle_stop=oracle_stop,
-                       policy_kwargs={k: v for k, v in (("checkpoint", checkpoint),
-                                                        ("lidar_guard", lidar_guard),
-                                                        ("stop_threshold", stop_threshold),
-                                                        ("stop_gate", stop_gate))
-                                     if v is not None} or None)
+    resolve_camera_options(benchmark.camera, camera)   # a bad option is refused here, by its name
+    policy_kwargs = {k: v for k, v in (("checkpoint", checkpoint), ("lidar_guard", lidar_guard),
+                                       ("stop_threshold", stop_threshold),
+                                       ("stop_gate", stop_gate)) if v is not None}
+    summary = evaluate(policy, benchmark=benchmark, split=split, episodes=episode_count,
+                       workers=workers, camera=camera or None, seed=seed, out=out,
+                       episode_file=episode_file, plots=plots, video=video,
+                       oracle_stop=oracle_stop, policy_kwargs=policy_kwargs or None)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))

@@ -29,23 +29,23 @@ from typing import ClassVar
 import numpy as np
 
 from rimbench.errors import RimbenchError
+from rimbench.robots.embodiment import Embodiment
 from rimbench.sim.camera import CameraSpec
+from rimbench.sim.world import World
+from rimbench.tasks.benchmark import Benchmark, TaskRules, get_benchmark
 
 # The env options a policy may ask for in `needs`, and the observation each one adds.
 NEEDS = {"semantic": "semantic", "expert": "expert_action", "lidar": "lidar"}
 
 
 @dataclass(frozen=True)
-class PolicyContext:
-    """What the runner tells a policy about the task (no privileged state)."""
+class PolicyContext(TaskRules):
+    """What the runner tells a policy about the task (no privileged state): the task's rules
+    (TaskRules: forward_step, turn_angle_deg, tilt_angle_deg, max_steps, success_distance)
+    and the fields below."""
 
     camera: CameraSpec                 # resolution, intrinsics, height, initial tilt, depth range
     categories: tuple[str, ...]        # goal category names by task id
-    forward_step: float = 0.25         # m per move_forward
-    turn_angle_deg: float = 30.0
-    tilt_angle_deg: float = 30.0
-    max_steps: int = 500
-    success_distance: float = 0.1
     num_envs: int = 1
     seed: int = 0
     robot_radius: float = 0.18         # footprint radius used for navigability (m)
@@ -54,36 +54,26 @@ class PolicyContext:
     benchmark: str = ""                # its name (picks a learned policy's default checkpoint)
 
     @classmethod
-    def from_benchmark(cls, benchmark, camera: CameraSpec | None = None, num_envs: int = 1,
-                       seed: int = 0, measure_camera: bool = True) -> "PolicyContext":
-        """The context of a benchmark (name or Benchmark) with its camera or an override.
+    def from_benchmark(cls, benchmark: Benchmark | str, camera: CameraSpec | None = None,
+                       num_envs: int = 1, seed: int = 0,
+                       measure_camera: bool = True) -> "PolicyContext":
+        """The context of a benchmark (name or Benchmark) with its camera or another of its
+        robot's (Benchmark.camera resolves one from settings).
 
         With measure_camera the robot model is compiled once (about a second) to read where
         the optical centre sits: its height when the spec leaves it open, and its offset ahead
         of the base centre (TIAGo++'s head camera is about 0.24 m ahead of the base centre).
         """
-        from rimbench.robots.embodiment import get_embodiment
-        from rimbench.tasks.benchmark import Benchmark, get_benchmark
-
         bench = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
-        camera = camera if camera is not None else bench.camera()
-        embodiment = get_embodiment(bench.robot)
+        embodiment = bench.embodiment
+        camera = bench.check_camera(camera, embodiment) if camera is not None else bench.camera()
         forward = 0.0
         if measure_camera:
-            from rimbench.sim.world import World
-
-            world = World(camera, embodiment=embodiment)
-            world.place_camera(camera)
-            world.set_base_pose(0.0, 0.0, 0.0)
-            position, _ = world.camera_pose()
-            forward = float(position[0])
+            forward, height = _camera_placement(camera, embodiment)
             if camera.height_m is None:
-                camera = camera.replace(height_m=float(position[2]))
-        return cls(camera=camera, categories=tuple(bench.categories),
-                   forward_step=bench.forward_step, turn_angle_deg=bench.turn_angle_deg,
-                   tilt_angle_deg=bench.tilt_angle_deg, max_steps=bench.max_steps,
-                   success_distance=bench.success_distance, num_envs=int(num_envs),
-                   seed=int(seed), robot_radius=float(embodiment.radius),
+                camera = camera.replace(height_m=height)
+        return cls(camera=camera, categories=tuple(bench.categories), **bench.task_rules(),
+                   num_envs=int(num_envs), seed=int(seed), robot_radius=float(embodiment.radius),
                    camera_forward_m=forward,
                    lidar_angles=tuple(embodiment.lidar.angles()) if embodiment.lidar else (),
                    benchmark=bench.name)
@@ -121,6 +111,16 @@ class Policy(abc.ABC):
         """What identifies this policy's weights by content (e.g. a checkpoint's sha256),
         recorded in run.json: a results folder never mixes two models. {} for none."""
         return {}
+
+
+def _camera_placement(camera: CameraSpec, embodiment: Embodiment) -> tuple[float, float]:
+    """(ahead of the base centre, above the floor) of the optical centre at the initial tilt,
+    in an empty room with the base at the origin."""
+    world = World(camera, embodiment=embodiment)
+    world.place_camera(camera)
+    world.set_base_pose(0.0, 0.0, 0.0)
+    position, _ = world.camera_pose()
+    return float(position[0]), float(position[2])
 
 
 def policy_seed(run_seed: int, episode_id: str) -> int:

@@ -12,7 +12,6 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from dm_control import mjcf
 
@@ -20,9 +19,7 @@ from rimbench.errors import RimbenchError
 from rimbench.resources import data_path
 from rimbench.robots.mjcf_builder import build_mjcf
 from rimbench.robots.urdf import RobotDescription, load_urdf
-
-if TYPE_CHECKING:
-    from rimbench.sim.camera import CameraSpec
+from rimbench.sim.camera import CameraSpec, camera_preset, default_preset
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -114,6 +111,23 @@ class Embodiment:
         if camera.robot == self.name or self.height_joint is not None:
             return camera
         return dataclasses.replace(camera, robot=self.name, height_m=None)
+
+    def camera(self, preset: str | CameraSpec | None = None, size: tuple[int, int] | None = None,
+               **overrides) -> CameraSpec:
+        """The camera this robot carries, from settings: the one resolver of camera options.
+
+        `preset` is a preset name or a CameraSpec (default: the robot's own preset,
+        sim.camera.default_preset), `size` its (width, height) in pixels (default: the
+        preset's), carried as `carry_camera` says, then `overrides`: CameraSpec fields, None
+        for unset (CameraSpec.replace). Bad values are one-line RimbenchErrors
+        (CameraFieldError names the field); heights and tilts the joints cannot reach are
+        refused when a World places the camera. Benchmark.camera is this for a benchmark.
+        """
+        if not isinstance(preset, CameraSpec):
+            preset = camera_preset(preset or default_preset(self.name))
+        if size is not None:
+            preset = preset.replace(width=size[0], height=size[1])
+        return self.carry_camera(preset).replace(**overrides)
 
     def build_mjcf(self) -> mjcf.RootElement:
         """The robot model with its lidar rays (rangefinder sites along each ray)."""

@@ -4,6 +4,8 @@ Angles are degrees here because the paper and the datasheets speak degrees; the 
 builder converts. Tilt is the camera pitch from the horizon, negative = looking down
 (the paper's "tilt -20"). Height is the optical centre's height above the floor; on a robot
 with a lifting joint (TIAGo++'s torso) it is reached through that joint, see World.
+Settings from presets, benchmarks and command-line options are turned into a camera in one
+place: `Embodiment.camera`, and `Benchmark.camera` for a benchmark's robot.
 """
 
 from __future__ import annotations
@@ -14,6 +16,15 @@ from dataclasses import dataclass
 
 from rimbench.errors import RimbenchError
 from rimbench.sim.noise import NOISE_MODELS, D435DepthNoise, noise_model
+
+
+class CameraFieldError(RimbenchError):
+    """A CameraSpec field with a value out of its range; `field` names it, so that a command
+    line can name its option."""
+
+    def __init__(self, camera: str, field: str, problem: str):
+        super().__init__(f"camera {camera}: {problem}")
+        self.field = field
 
 
 @dataclass(frozen=True)
@@ -32,29 +43,28 @@ class CameraSpec:
     noise: str = "none"                       # depth noise model, a key of NOISE_MODELS
 
     def __post_init__(self):
+        def refuse(field: str, problem: str):
+            raise CameraFieldError(self.name, field, f"{field}={getattr(self, field)!r} {problem}")
+
         for field in ("width", "height"):
             value = getattr(self, field)
             if not isinstance(value, int) or not 8 <= value <= 4096:
-                raise RimbenchError(f"camera {self.name}: {field}={value!r} must be an integer "
-                                    f"pixel count in 8..4096")
+                refuse(field, "must be an integer pixel count in 8..4096")
         for field in ("hfov_deg", "vfov_deg"):
             value = getattr(self, field)
             if value is not None and not 1.0 <= value <= 170.0:
-                raise RimbenchError(f"camera {self.name}: {field}={value!r} must be in 1..170 deg")
-        near, far = self.depth_range
-        if not 0.0 < near < far:
-            raise RimbenchError(f"camera {self.name}: depth_range={self.depth_range!r} needs "
-                                f"0 < min < max")
+                refuse(field, "must be in 1..170 deg")
+        if len(self.depth_range) != 2 or not 0.0 < self.depth_range[0] < self.depth_range[1]:
+            refuse("depth_range", "needs 0 < min < max")
         if self.height_m is not None and not 0.0 < self.height_m < 5.0:
-            raise RimbenchError(f"camera {self.name}: height_m={self.height_m!r} must be in 0..5 m")
+            refuse("height_m", "must be in 0..5 m")
         if not -90.0 <= self.tilt_deg <= 90.0:
-            raise RimbenchError(f"camera {self.name}: tilt_deg={self.tilt_deg!r} must be in "
-                                f"-90..90 deg")
+            refuse("tilt_deg", "must be in -90..90 deg")
         if len(self.offset) != 3:
-            raise RimbenchError(f"camera {self.name}: offset={self.offset!r} needs 3 values")
+            refuse("offset", "needs 3 values")
         if self.noise not in NOISE_MODELS:
-            raise RimbenchError(f"camera {self.name}: unknown noise model {self.noise!r}; "
-                                f"expected one of {', '.join(NOISE_MODELS)}")
+            raise CameraFieldError(self.name, "noise", f"unknown noise model {self.noise!r}; "
+                                   f"expected one of {', '.join(NOISE_MODELS)}")
 
     @property
     def vfov(self) -> float:
@@ -76,17 +86,31 @@ class CameraSpec:
         return noise_model(self.noise)
 
     def replace(self, **overrides) -> "CameraSpec":
-        """A copy with some fields changed; None values are ignored (unset CLI options)."""
+        """A copy with some fields changed. None values are ignored (unset options), and so is
+        a None end of depth_range: (None, 8.0) changes only the far end."""
         fields = {f.name for f in dataclasses.fields(self)}
         unknown = sorted(set(overrides) - fields)
         if unknown:
             raise RimbenchError(f"unknown camera field(s) {', '.join(unknown)}; expected "
                                 f"{', '.join(sorted(fields))}")
         changes = {k: v for k, v in overrides.items() if v is not None}
-        for key in ("offset", "depth_range"):
-            if key in changes:
-                changes[key] = tuple(float(v) for v in changes[key])
+        if "offset" in changes:
+            changes["offset"] = tuple(float(v) for v in changes["offset"])
+        if "depth_range" in changes:
+            ends = tuple(changes["depth_range"])
+            if len(ends) != 2:
+                raise CameraFieldError(self.name, "depth_range", f"depth_range={ends!r} needs "
+                                       f"(min, max)")
+            changes["depth_range"] = tuple(float(old if new is None else new)
+                                           for new, old in zip(ends, self.depth_range))
         return dataclasses.replace(self, **changes)
+
+    def require_robot(self, robot: str, whose: str = "the") -> "CameraSpec":
+        """This camera if it is `robot`'s (see Embodiment.carry_camera), else a one-line error."""
+        if self.robot != robot:
+            raise RimbenchError(f"camera {self.name} is for {self.robot}, {whose} robot is "
+                                f"{robot}")
+        return self
 
 
 # The one table of camera presets (reference card §1 and §3).
@@ -112,3 +136,13 @@ def camera_preset(name: str) -> CameraSpec:
     except KeyError:
         raise RimbenchError(f"unknown camera preset '{name}'; expected one of "
                             f"{', '.join(CAMERA_PRESETS)}") from None
+
+
+# The preset a robot's views use when none is named (`rimbench robot show`, `scenes show`):
+# its benchmark's camera; a robot not listed carries the Habitat sensor at its own mount.
+ROBOT_PRESETS = {"tiago_dual": "tiago-d435-tilt20", "habitat_agent": "habitat"}
+FALLBACK_PRESET = "habitat"
+
+
+def default_preset(robot: str) -> str:
+    return ROBOT_PRESETS.get(robot, FALLBACK_PRESET)

@@ -38,7 +38,7 @@ class World:
     def __init__(self, camera: CameraSpec, embodiment: Embodiment | str | None = None,
                  scene: mjcf.RootElement | None = None, keyframe: str = "navigation"):
         self.embodiment = get_embodiment(embodiment or camera.robot)
-        self.camera_spec = camera
+        self.camera_spec = camera.require_robot(self.embodiment.name, "the world's")
         robot = self.embodiment.build_mjcf()
         robot.model = ROBOT
         mount_name = camera.mount or self.embodiment.camera_mount

@@ -1,15 +1,21 @@
-"""Benchmarks as data (tasks/NAME.toml): embodiment, camera, action sizes, budget, episodes."""
+"""Benchmarks as data (tasks/NAME.toml): embodiment, camera, action sizes, budget, episodes.
+
+TaskRules holds the task's numbers and their defaults (Habitat's ObjectNav rules, reference
+card §1); a Benchmark and the PolicyContext a policy gets both carry them.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from rimbench.errors import RimbenchError
 from rimbench.resources import data_path
+from rimbench.robots.embodiment import Embodiment, get_embodiment
 from rimbench.scenes.categories import HM3D_CATEGORIES, MP3D_CATEGORIES
-from rimbench.sim.camera import CameraSpec, camera_preset
+from rimbench.sim.camera import CameraSpec
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -20,28 +26,56 @@ CATEGORY_SETS = {"mp3d": MP3D_CATEGORIES, "hm3d": HM3D_CATEGORIES}
 DEFAULT_BENCHMARK = "objectnav-tiago"
 
 
+@dataclass(frozen=True, kw_only=True)
+class TaskRules:
+    """How the task is played: action sizes, the step budget and the success radius."""
+
+    forward_step: float = 0.25        # m per move_forward
+    turn_angle_deg: float = 30.0      # turn_left / turn_right
+    tilt_angle_deg: float = 30.0      # look_up / look_down
+    max_steps: int = 500
+    success_distance: float = 0.1     # m to the nearest view point, when stop is called
+
+    def task_rules(self) -> dict:
+        """These rules as keywords (for a TaskRules subclass such as PolicyContext)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(TaskRules)}
+
+
 @dataclass(frozen=True)
-class Benchmark:
+class Benchmark(TaskRules):
     name: str
     robot: str
     camera_preset: str
     width: int
     height: int
-    forward_step: float = 0.25
-    turn_angle_deg: float = 30.0
-    tilt_angle_deg: float = 30.0
-    max_steps: int = 500
-    success_distance: float = 0.1
     view_radius: float = 1.0
     categories: tuple[str, ...] = MP3D_CATEGORIES
     description: str = ""
     episodes: dict = field(default_factory=dict)
     path: Path | None = None
 
-    def camera(self, **overrides) -> CameraSpec:
-        """The benchmark's camera at its render size, with optional field overrides."""
-        spec = camera_preset(self.camera_preset).replace(width=self.width, height=self.height)
-        return spec.replace(**overrides)
+    @property
+    def embodiment(self) -> Embodiment:
+        return get_embodiment(self.robot)
+
+    def camera(self, preset: str | None = None, **overrides) -> CameraSpec:
+        """The benchmark's camera: the resolver of camera settings for a benchmark.
+
+        Its own preset, or `preset` instead, at the benchmark's render size, with CameraSpec
+        field overrides (None for unset; CameraSpec.replace), as Embodiment.camera resolves
+        them. The camera must be the benchmark's robot's (a preset of another robot that it
+        cannot carry is refused on one line). ObjectNavEnv(camera=dict), evaluate(camera=dict)
+        and the CLI's camera options all come here with these keywords.
+        """
+        embodiment = self.embodiment
+        spec = embodiment.camera(preset or self.camera_preset, size=(self.width, self.height),
+                                 **overrides)
+        return self.check_camera(spec, embodiment)
+
+    def check_camera(self, camera: CameraSpec, embodiment: Embodiment | None = None) -> CameraSpec:
+        """`camera` if the benchmark's robot carries it, else a one-line RimbenchError."""
+        robot = (embodiment or self.embodiment).name
+        return camera.require_robot(robot, f"benchmark {self.name}'s")
 
     def episode_file(self, split: str) -> Path | None:
         entry = self._split(split)

@@ -23,7 +23,6 @@ from gymnasium import spaces
 
 import rimbench
 from rimbench.errors import RimbenchError
-from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.house import House, load_house
 from rimbench.scenes.navigability import GeodesicField, segment_is_navigable
 from rimbench.sim.camera import CameraSpec
@@ -105,11 +104,11 @@ class ObjectNavEnv(gym.Env):
             raise RimbenchError(f"reward: {exc}") from None
         self.benchmark = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
         self.split = split
+        self.embodiment = self.benchmark.embodiment
         if isinstance(camera, CameraSpec):
-            self.camera = camera
-        else:
+            self.camera = self.benchmark.check_camera(camera, self.embodiment)
+        else:   # Benchmark.camera's keywords: preset=NAME and CameraSpec fields
             self.camera = self.benchmark.camera(**(camera or {}))
-        self.embodiment = get_embodiment(self.benchmark.robot)
         self.episode_set = load_episode_set(self.benchmark, split, episodes)
         if self.episode_set.benchmark != self.benchmark.name:
             raise RimbenchError(f"episodes are for benchmark {self.episode_set.benchmark}, not "
