@@ -7,7 +7,7 @@ import pytest
 from dm_control import mjcf
 
 from rimbench.errors import RimbenchError
-from rimbench.sim.camera import CAMERA_PRESETS, CameraSpec, camera_preset
+from rimbench.sim.camera import CAMERA_PRESETS, CameraFieldError, CameraSpec, camera_preset
 from rimbench.sim.noise import D435DepthNoise
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
@@ -129,8 +129,15 @@ def test_camera_spec_validation_and_overrides():
     assert spec.replace(height_m=None).height_m == 1.2  # unset CLI options change nothing
     with pytest.raises(RimbenchError, match="unknown camera field"):
         spec.replace(zoom=2)
-    with pytest.raises(RimbenchError, match=r"hfov_deg=200"):
+    with pytest.raises(CameraFieldError, match=r"hfov_deg=200") as info:
         spec.replace(hfov_deg=200.0)
+    assert info.value.field == "hfov_deg"   # the CLI names its option by it
+    assert spec.replace(depth_range=(None, 8.0)).depth_range == (0.5, 8.0)   # one end changes
+    with pytest.raises(CameraFieldError, match=r"depth_range=\(6\.0, 5\.0\) needs 0 < min"):
+        spec.replace(depth_range=(6.0, None))
+    with pytest.raises(RimbenchError, match="camera tiago-d435-tilt20 is for tiago_dual, the "
+                                            "world's robot is habitat_agent"):
+        World(spec.replace(width=32, height=24), embodiment="habitat_agent")
     with pytest.raises(RimbenchError, match="unknown camera preset 'kinect'"):
         camera_preset("kinect")
     # Habitat's 79 deg at 4:3 with square pixels gives the challenge's ~63 deg vertical FoV.

@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from rimbench.errors import RimbenchError
+from rimbench.sim.camera import camera_preset
 from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.env import ENV_ID, ObjectNavEnv
@@ -46,6 +47,27 @@ def test_gym_make_and_observation_layout(episode_file):
     assert obs["objectgoal"][0] == get_benchmark(name).categories.index(category)
     assert info["distance_to_goal"] == pytest.approx(env.unwrapped.episode.info["geodesic_distance"], abs=0.05)
     env.close()
+
+
+def test_benchmark_camera_resolves_a_preset_and_overrides():
+    bench = get_benchmark("objectnav-tiago")
+    assert bench.camera() == camera_preset("tiago-d435-tilt20").replace(width=160, height=120)
+    spec = bench.camera(preset="d435-native", tilt_deg=-30.0, depth_range=(None, 6.0))
+    assert (spec.name, spec.width, spec.height) == ("d435-native", 160, 120)   # the task's size
+    assert (spec.hfov_deg, spec.tilt_deg, spec.depth_range) == (69.0, -30.0, (0.5, 6.0))
+    with pytest.raises(RimbenchError, match="camera habitat is for habitat_agent, benchmark "
+                                            "objectnav-tiago's robot is tiago_dual"):
+        bench.camera(preset="habitat")
+
+
+def test_env_camera_from_settings_or_a_spec_of_its_robot(episode_file):
+    name, path = episode_file
+    env = ObjectNavEnv(name, "val", episodes=path, camera={"width": 64, "height": 48})
+    assert env.camera == get_benchmark(name).camera(width=64, height=48)
+    assert env.observation_space["rgb"].shape == (48, 64, 3)
+    other = "habitat" if name == "objectnav-tiago" else "tiago-d435"
+    with pytest.raises(RimbenchError, match=f"camera {other} is for .*, benchmark {name}'s robot"):
+        ObjectNavEnv(name, "val", episodes=path, camera=camera_preset(other))
 
 
 def _free_heading(env):
@@ -163,13 +185,11 @@ def test_scene_hash_mismatch_is_reported(episode_file, tmp_path):
     bad = tmp_path / "bad.json.gz"
     episodes.save(bad)
     env = ObjectNavEnv(name, "val", episodes=bad)
-    from rimbench.errors import RimbenchError
     with pytest.raises(RimbenchError, match="does not match the episode set"):
         env.reset()
 
 
 def test_corrupt_episode_file_is_one_line(tmp_path):
-    from rimbench.errors import RimbenchError
     bad = tmp_path / "bad.json.gz"
     bad.write_bytes(b"not gzip")
     with pytest.raises(RimbenchError, match="corrupt episode file"):

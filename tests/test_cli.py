@@ -1,0 +1,107 @@
+"""`rimbench run` end to end and the camera options: they reach the env's camera, and a bad
+value is one line naming its option.
+
+One house (seed 7) with two episodes, run with a copy of objectnav-habitat whose step budget
+is 20, so a run takes a few seconds.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rimbench.cli import main
+from rimbench.policies.base import Policy
+from rimbench.resources import data_path
+from rimbench.tasks.actions import Action
+from rimbench.tasks.benchmark import get_benchmark
+from rimbench.tasks.episodes import generate_episode_set
+
+MAX_STEPS = 20
+
+
+class CameraProbe(Policy):
+    """Turns twice, then stops; keeps what it was told and shown (a class attribute: the CLI
+    runs it in this process)."""
+
+    seen: dict = {}
+
+    def reset(self, index, objectgoal, seed=None):
+        self.steps = 0
+
+    def act(self, observations):
+        type(self).seen = {"camera": self.context.camera, "rgb": observations["rgb"].shape[1:],
+                           "depth_max": float(np.max(observations["depth"]))}
+        self.steps += 1
+        return np.array([Action.TURN_LEFT if self.steps < 3 else Action.STOP], np.int64)
+
+
+@pytest.fixture(scope="module")
+def task(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    toml = data_path("tasks", "objectnav-habitat.toml").read_text()
+    bench = root / "objectnav-habitat.toml"
+    bench.write_text(toml.replace("max_steps = 500", f"max_steps = {MAX_STEPS}"))
+    episodes = generate_episode_set(get_benchmark("objectnav-habitat"), "val", seeds=[7],
+                                    per_house=2, progress=False)
+    return ["--benchmark", str(bench), "--episode-file", str(episodes.save(root / "val.json.gz")),
+            "--plots", "1"]
+
+
+def test_run_writes_its_results_folder_and_prints_the_summary(task, tmp_path):
+    out = tmp_path / "random"
+    result = CliRunner().invoke(main, ["run", "--policy", "random", "--episodes", "1",
+                                       "--out", str(out), *task])
+    assert result.exit_code == 0, result.output
+    for name in ("run.json", "episodes.jsonl", "summary.json", "summary.md"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "trajectories").iterdir())) == 1
+    run_info = json.loads((out / "run.json").read_text())
+    assert run_info["benchmark"] == "objectnav-habitat" and run_info["policy"] == "random"
+    assert run_info["benchmark_file"] == task[1] and run_info["task"]["max_steps"] == MAX_STEPS
+    assert run_info["camera"] == {**run_info["camera"], "name": "habitat", "width": 160}
+    overall = json.loads((out / "summary.json").read_text())["overall"]
+    line = result.stdout.strip().splitlines()[-1]   # the progress bar is on stderr
+    assert line.startswith(f"success {overall['success']['mean']:.3f} [")
+    assert " spl " in line and " soft_spl " in line
+
+
+def test_camera_options_reach_the_env_camera(task, tmp_path):
+    out = tmp_path / "probe"
+    options = ["--camera", "habitat", "--width", "64", "--height", "48", "--hfov", "70",
+               "--tilt", "-10", "--camera-height", "1.0", "--depth-max", "3.5",
+               "--depth-noise", "d435"]
+    result = CliRunner().invoke(main, ["run", "--policy", "tests.test_cli:CameraProbe",
+                                       "--episodes", "1", "--out", str(out), *options, *task])
+    assert result.exit_code == 0, result.output
+    camera = CameraProbe.seen["camera"]
+    assert (camera.name, camera.robot) == ("habitat", "habitat_agent")
+    assert (camera.width, camera.height, camera.hfov_deg, camera.tilt_deg) == (64, 48, 70.0, -10.0)
+    assert camera.height_m == 1.0 and camera.noise == "d435"
+    assert camera.depth_range == (0.5, 3.5)   # the end not given stays the preset's
+    assert CameraProbe.seen["rgb"] == (48, 64, 3) and CameraProbe.seen["depth_max"] <= 3.5
+    recorded = json.loads((out / "run.json").read_text())["camera"]
+    assert recorded["width"] == 64 and recorded["depth_range"] == [0.5, 3.5]
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--hfov", "200"], "--hfov: camera habitat: hfov_deg=200.0 must be in 1..170 deg"),
+    (["--width", "4"], "--width: camera habitat: width=4 must be an integer pixel count"),
+    (["--tilt", "-95"], "--tilt: camera habitat: tilt_deg=-95.0 must be in -90..90 deg"),
+    (["--camera-height", "7"], "--camera-height: camera habitat: height_m=7.0 must be in 0..5 m"),
+    (["--depth-min", "6"], "--depth-min/--depth-max: camera habitat: depth_range=(6.0, 5.0)"),
+    (["--camera", "kinect"], "unknown camera preset 'kinect'"),
+    (["--camera", "tiago-d435"],
+     "camera tiago-d435 is for tiago_dual, benchmark objectnav-habitat's robot is habitat_agent"),
+])
+def test_a_bad_camera_option_is_one_line_before_anything_is_written(tmp_path, options, message):
+    out = tmp_path / "bad"
+    result = CliRunner().invoke(main, ["run", "--policy", "random", "--benchmark",
+                                       "objectnav-habitat", "--out", str(out), *options])
+    assert result.exit_code == 2
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rimbench: error: ") and message in lines[0]
+    assert not out.exists()
