@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import shlex
 import sys
 from pathlib import Path
 
@@ -392,9 +393,6 @@ def demos():
 def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb,
                   face_goal, inside_steps, learner, expert_share, skip_houses, out):
     """Collect expert demonstrations (resumable: re-run the same command to continue)."""
-    import shlex
-    import sys
-
     from rimbench.training.demos import collect_demos, demo_summary
 
     out = out or f"demos/{benchmark_name}-{split}-{expert}"
@@ -418,9 +416,6 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
 def demos_refeature(source, encoder, workers, seed, out):
     """Copy demo folder SOURCE with another encoder's features (re-rendered at the recorded
     poses; resumable)."""
-    import shlex
-    import sys
-
     from rimbench.training.demos import demo_summary, refeature_demos
 
     demo_set = refeature_demos(source, out, encoder=encoder, workers=workers, seed=seed,
@@ -456,11 +451,8 @@ def encoders():
 def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, near_prob, near_head,
                       threads, out):
     """Pretrain the small-CNN RGB-D encoder on frames of train-split houses, then freeze it."""
-    import shlex
+    import torch   # lazy, as every command's imports: the CLI starts without torch or mujoco
 
-    import torch
-
-    from rimbench.errors import RimbenchError
     from rimbench.policies.encoders import SmallCNNEncoder
     from rimbench.training.pretrain import pretrain_small_encoder
 
@@ -518,10 +510,6 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
                   no_agent_pose, goal_film, goal_detector, detector_source, aux, goal_swap, blind, seed, threads, export):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
-    import shlex
-    import sys
-
-    from rimbench.errors import RimbenchError
     from rimbench.training.trainer import export_checkpoint, train
 
     tasks = {"visual", "map", "semantic"}
