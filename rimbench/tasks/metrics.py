@@ -7,6 +7,11 @@ computed so far this step: Success, SPL and SoftSPL read `distance_to_goal` and
 `path_length` from there instead of recomputing them (habitat-lab's pattern; its
 `check_measure_dependencies` only checks the order, here the set sorts it).
 
+`@register_measure` makes a measure part of the benchmark (habitat's measure registry): the
+env computes every registered measure, episode records and summaries carry it, and with
+`headline=True` leaderboards and comparisons show it as a column. Registration order is the
+order results report them in.
+
 Definitions (habitat-lab `habitat/tasks/nav/nav.py`; d_t, p_t in metres):
 
 - distance_to_goal  d_t = geodesic distance from the agent to the nearest view point of any
@@ -86,6 +91,11 @@ class Measure:
     def __init__(self) -> None:
         self.value: float = math.nan
 
+    @classmethod
+    def for_task(cls, success_distance: float) -> Measure:
+        """The measure for a task with this success distance (most measures ignore it)."""
+        return cls()
+
     def reset(self, state: StepState, measures: dict[str, float]) -> None:
         raise NotImplementedError
 
@@ -124,10 +134,125 @@ def _soft_success(d: float, d0: float) -> float:
 
 
 # --------------------------------------------------------------------------------------
+# The registry: which measures the benchmark has, and how results show them
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MeasureInfo:
+    """A registered measure and how results show it."""
+
+    name: str  # its key in env info, episode records and summaries
+    label: str  # its heading in summaries, leaderboards and comparisons
+    digits: int  # decimals shown in tables
+    headline: bool  # a column of leaderboards, comparisons and per-category tables
+    csv_name: str  # its column stem in leaderboard.csv
+    measure: type[Measure]
+
+
+MEASURES: dict[str, MeasureInfo] = {}  # in registration order, the order results report
+
+
+def register_measure(
+    label: str, *, digits: int = 3, headline: bool = False, csv_name: str | None = None
+):
+    """Class decorator: add a Measure to the benchmark (see the module docstring)."""
+
+    def register(cls: type[Measure]) -> type[Measure]:
+        if cls.name in MEASURES:
+            raise RimbenchError(f"measure {cls.name!r} is registered twice")
+        MEASURES[cls.name] = MeasureInfo(
+            cls.name, label, digits, headline, csv_name or cls.name, cls
+        )
+        return cls
+
+    return register
+
+
+def metric_keys() -> tuple[str, ...]:
+    """The registered measures' names, in reporting order."""
+    return tuple(MEASURES)
+
+
+def headline_measures() -> tuple[MeasureInfo, ...]:
+    """The registered measures that leaderboards and comparisons show, in reporting order."""
+    return tuple(m for m in MEASURES.values() if m.headline)
+
+
+# --------------------------------------------------------------------------------------
 # The measures
 # --------------------------------------------------------------------------------------
 
 
+class _WithinDistance(Measure):
+    """A measure judged against the success distance (to the nearest view point)."""
+
+    def __init__(self, success_distance: float = DEFAULT_SUCCESS_DISTANCE) -> None:
+        super().__init__()
+        if not success_distance > 0.0:
+            raise RimbenchError(f"success_distance must be > 0 m, got {success_distance!r}")
+        self.success_distance = float(success_distance)
+
+    @classmethod
+    def for_task(cls, success_distance: float) -> Measure:
+        return cls(success_distance)
+
+
+@register_measure("SR", headline=True, csv_name="sr")
+class Success(_WithinDistance):
+    """1 if `stop` was called on this step with d_t < success_distance, else 0."""
+
+    name = "success"
+    depends_on = ("distance_to_goal",)
+
+    def reset(self, state: StepState, measures: dict[str, float]) -> None:
+        self.update(state, measures)
+
+    def update(self, state: StepState, measures: dict[str, float]) -> None:
+        reached = measures["distance_to_goal"] < self.success_distance
+        self.value = 1.0 if (state.called_stop and reached) else 0.0
+
+
+@register_measure("SPL", headline=True)
+class SPL(Measure):
+    """success * d_0 / max(d_0, p_t) (Anderson et al. 2018; habitat's SPL)."""
+
+    name = "spl"
+    depends_on = ("distance_to_goal", "success", "path_length")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._d0 = math.nan
+
+    def reset(self, state: StepState, measures: dict[str, float]) -> None:
+        self._d0 = measures["distance_to_goal"]
+        self.update(state, measures)
+
+    def update(self, state: StepState, measures: dict[str, float]) -> None:
+        self.value = measures["success"] * _efficiency(self._d0, measures["path_length"])
+
+
+@register_measure("SoftSPL", headline=True)
+class SoftSPL(Measure):
+    """max(0, 1 - d_t / d_0) * d_0 / max(d_0, p_t) (habitat's soft_spl; ignores `stop`)."""
+
+    name = "soft_spl"
+    depends_on = ("distance_to_goal", "path_length")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._d0 = math.nan
+
+    def reset(self, state: StepState, measures: dict[str, float]) -> None:
+        self._d0 = measures["distance_to_goal"]
+        self.update(state, measures)
+
+    def update(self, state: StepState, measures: dict[str, float]) -> None:
+        soft = _soft_success(measures["distance_to_goal"], self._d0)
+        self.value = soft * _efficiency(self._d0, measures["path_length"])
+
+
+@register_measure("DTG (m)", digits=2, headline=True, csv_name="dtg")
 class DistanceToGoal(Measure):
     """d_t: geodesic distance to the nearest goal view point, as computed by the env."""
 
@@ -140,6 +265,23 @@ class DistanceToGoal(Measure):
         self.value = _checked_distance(state.distance_to_goal, at_reset=False)
 
 
+@register_measure("Oracle SR")
+class OracleSuccess(_WithinDistance):
+    """1 once d_t < success_distance at any step (reset included), whether or not it stops."""
+
+    name = "oracle_success"
+    depends_on = ("distance_to_goal",)
+
+    def reset(self, state: StepState, measures: dict[str, float]) -> None:
+        self.value = 0.0
+        self.update(state, measures)
+
+    def update(self, state: StepState, measures: dict[str, float]) -> None:
+        if measures["distance_to_goal"] < self.success_distance:
+            self.value = 1.0
+
+
+@register_measure("Path length (m)", digits=2)
 class PathLength(Measure):
     """p_t: sum of Euclidean distances between successive positions since reset."""
 
@@ -159,6 +301,7 @@ class PathLength(Measure):
         self._previous_position = position
 
 
+@register_measure("Steps", digits=2)
 class Steps(Measure):
     """Number of actions taken since reset (`stop` included)."""
 
@@ -171,6 +314,7 @@ class Steps(Measure):
         self.value += 1.0
 
 
+@register_measure("Collisions", digits=2)
 class Collisions(Measure):
     """Number of actions that collided since reset."""
 
@@ -184,80 +328,7 @@ class Collisions(Measure):
             self.value += 1.0
 
 
-class _WithinDistance(Measure):
-    """A measure judged against the success distance (to the nearest view point)."""
-
-    def __init__(self, success_distance: float = DEFAULT_SUCCESS_DISTANCE) -> None:
-        super().__init__()
-        if not success_distance > 0.0:
-            raise RimbenchError(f"success_distance must be > 0 m, got {success_distance!r}")
-        self.success_distance = float(success_distance)
-
-
-class Success(_WithinDistance):
-    """1 if `stop` was called on this step with d_t < success_distance, else 0."""
-
-    name = "success"
-    depends_on = ("distance_to_goal",)
-
-    def reset(self, state: StepState, measures: dict[str, float]) -> None:
-        self.update(state, measures)
-
-    def update(self, state: StepState, measures: dict[str, float]) -> None:
-        reached = measures["distance_to_goal"] < self.success_distance
-        self.value = 1.0 if (state.called_stop and reached) else 0.0
-
-
-class OracleSuccess(_WithinDistance):
-    """1 once d_t < success_distance at any step (reset included), whether or not it stops."""
-
-    name = "oracle_success"
-    depends_on = ("distance_to_goal",)
-
-    def reset(self, state: StepState, measures: dict[str, float]) -> None:
-        self.value = 0.0
-        self.update(state, measures)
-
-    def update(self, state: StepState, measures: dict[str, float]) -> None:
-        if measures["distance_to_goal"] < self.success_distance:
-            self.value = 1.0
-
-
-class SPL(Measure):
-    """success * d_0 / max(d_0, p_t) (Anderson et al. 2018; habitat's SPL)."""
-
-    name = "spl"
-    depends_on = ("distance_to_goal", "success", "path_length")
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._d0 = math.nan
-
-    def reset(self, state: StepState, measures: dict[str, float]) -> None:
-        self._d0 = measures["distance_to_goal"]
-        self.update(state, measures)
-
-    def update(self, state: StepState, measures: dict[str, float]) -> None:
-        self.value = measures["success"] * _efficiency(self._d0, measures["path_length"])
-
-
-class SoftSPL(Measure):
-    """max(0, 1 - d_t / d_0) * d_0 / max(d_0, p_t) (habitat's soft_spl; ignores `stop`)."""
-
-    name = "soft_spl"
-    depends_on = ("distance_to_goal", "path_length")
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._d0 = math.nan
-
-    def reset(self, state: StepState, measures: dict[str, float]) -> None:
-        self._d0 = measures["distance_to_goal"]
-        self.update(state, measures)
-
-    def update(self, state: StepState, measures: dict[str, float]) -> None:
-        soft = _soft_success(measures["distance_to_goal"], self._d0)
-        self.value = soft * _efficiency(self._d0, measures["path_length"])
+DEFAULT_KEYS = metric_keys()  # the built-in measures, registered above
 
 
 # --------------------------------------------------------------------------------------
@@ -342,47 +413,27 @@ class MeasureSet:
 
 
 def default_measures(success_distance: float = DEFAULT_SUCCESS_DISTANCE) -> MeasureSet:
-    """The benchmark's measures: habitat's ObjectNav set plus path, steps, collisions, oracle."""
-    return MeasureSet(
-        [
-            DistanceToGoal(),
-            Success(success_distance),
-            SPL(),
-            SoftSPL(),
-            PathLength(),
-            Steps(),
-            Collisions(),
-            OracleSuccess(success_distance),
-        ]
-    )
+    """The benchmark's measures: every registered one (habitat's ObjectNav set plus path,
+    steps, collisions and the oracle success)."""
+    return MeasureSet([m.measure.for_task(success_distance) for m in MEASURES.values()])
 
 
 # --------------------------------------------------------------------------------------
 # Aggregation over episodes
 # --------------------------------------------------------------------------------------
 
-DEFAULT_KEYS = (
-    "success",
-    "spl",
-    "soft_spl",
-    "distance_to_goal",
-    "oracle_success",
-    "path_length",
-    "steps",
-    "collisions",
-)
-
 _BOOTSTRAP_BLOCK_ELEMENTS = 4_000_000  # resampled values held in memory at once
 
 
 def aggregate(
     results: Sequence[Mapping[str, Any]],
-    keys: Sequence[str] = DEFAULT_KEYS,
+    keys: Sequence[str] | None = None,
     by: str | None = "object_category",
     n_boot: int = 1000,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Mean and 95% percentile-bootstrap CI of each key, overall and per `by` value.
+    """Mean and 95% percentile-bootstrap CI of each key (default: every registered measure),
+    overall and per `by` value.
 
     Returns
         {"overall": {key: {"mean", "ci_low", "ci_high", "n"}},
@@ -396,6 +447,8 @@ def aggregate(
     results = list(results)
     if not results:
         raise RimbenchError("cannot aggregate metrics: the list of episode results is empty")
+    if keys is None:
+        keys = metric_keys()
     if isinstance(keys, str):
         keys = (keys,)
     keys = tuple(keys)
