@@ -1,7 +1,10 @@
-"""Pictures for people: camera RGB, coloured depth and a third-person view side by side."""
+"""Pictures for people: robot and house sheets (camera RGB, coloured depth, a third-person
+view, the top-down house map), and an evaluated episode's trajectory map and MP4 video."""
 
 from __future__ import annotations
 
+import math
+import os
 from pathlib import Path
 
 import cv2
@@ -10,11 +13,22 @@ import numpy as np
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, check_writable
 from rimbench.robots.embodiment import Embodiment
+from rimbench.scenes.floorplan import ROOM_TYPE_COLORS  # BGR
+from rimbench.scenes.house import view_region
+from rimbench.scenes.navigability import draw_topdown
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
 
 PANEL_HEIGHT = 360
+VIDEO_HEIGHT = 360
+VIDEO_FPS = 10
+# what writing an MP4 can raise: the caller goes on without video
+VIDEO_ERRORS = (OSError, cv2.error)
+
+# colours (RGB) of the trajectory figures
+START_COLOUR, STOP_COLOUR, PATH_COLOUR = (220, 30, 30), (30, 170, 60), (30, 80, 220)
+GOAL_COLOUR, VIEW_POINT_COLOUR = (230, 130, 0), (250, 190, 60)
 
 
 def colorize_depth(depth: np.ndarray, depth_range: tuple[float, float]) -> np.ndarray:
@@ -70,10 +84,6 @@ def robot_view_sheet(embodiment: Embodiment, camera: CameraSpec, out: Path) -> s
 
 def house_map(house, nav, trajectories=None, px_per_cell: int = 2) -> np.ndarray:
     """Top-down map: rooms tinted by type, labelled objects marked, navigable space light."""
-    from rimbench.scenes.navigability import draw_topdown
-
-    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS  # BGR
-
     rooms = [(np.asarray(r.polygon), r.room_type.replace("_", " "),
               ROOM_TYPE_COLORS.get(r.room_type, (180, 180, 180))[::-1]) for r in house.rooms]
     objects = [(((np.asarray(o.bbox_min) + np.asarray(o.bbox_max)) / 2)[:2], o.category)
@@ -86,8 +96,6 @@ def house_sheet(house, embodiment: Embodiment, camera: CameraSpec, out: Path, vi
                 seed: int = 0) -> str:
     """Write a PNG: the house's top-down map beside robot-camera views of a few objects."""
     check_writable(out, kind="file", what="image")
-    from rimbench.scenes.house import view_region
-
     nav = house.navmesh(embodiment.radius, embodiment.height)
     world = World(camera.replace(robot=embodiment.name), embodiment=embodiment,
                   scene=house.mjcf_model())
@@ -133,3 +141,125 @@ def house_sheet(house, embodiment: Embodiment, camera: CameraSpec, out: Path, vi
     return (f"wrote {out}: {house.scene_id}, {len(house.rooms)} rooms, {len(labelled)} labelled "
             f"objects ({', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}), "
             f"navigable area {nav.area:.1f} m2 for {embodiment.name}")
+
+
+class MapFrame:
+    """A house map with the episode's goals, and a world -> pixel transform for overlays."""
+
+    def __init__(self, house, nav, goals, px_per_cell: int = 3):
+        self.p = px_per_cell
+        self.grid = nav.grid
+        self.image = house_map(house, nav, px_per_cell=px_per_cell)
+        self.height = self.image.shape[0]
+        rad = max(2, px_per_cell)
+        for goal in goals:
+            for vp in goal.view_points:
+                cv2.circle(self.image, self.px(vp.position[:2]), max(1, rad // 2),
+                           VIEW_POINT_COLOUR, -1, cv2.LINE_AA)
+        objects = {o.instance_id: o for o in house.objects}
+        for goal in goals:
+            obj = objects.get(goal.object_id)
+            if obj is not None and obj.footprint:
+                poly = np.array([self.px(c) for c in obj.footprint], dtype=np.int32)
+                cv2.polylines(self.image, [poly], True, GOAL_COLOUR, 2, cv2.LINE_AA)
+            cv2.drawMarker(self.image, self.px(goal.position[:2]), GOAL_COLOUR,
+                           cv2.MARKER_STAR, 6 * rad, 2)
+
+    def px(self, xy) -> tuple[int, int]:
+        """The pixel of a world (x, y)."""
+        scale = self.p / self.grid.resolution
+        u = (float(xy[0]) - self.grid.origin[0]) * scale
+        v = self.height - (float(xy[1]) - self.grid.origin[1]) * scale
+        return int(round(u)), int(round(v))
+
+    def with_path(self, points, heading: float | None = None, finished: bool = True) -> np.ndarray:
+        """The map with a path: a start dot and, at the end, a stop square (finished) or a
+        dot (under way); with `heading`, an arrow the way the robot faces."""
+        img = self.image.copy()
+        pts = np.array([self.px(p) for p in points], dtype=np.int32)
+        rad = max(4, 2 * self.p)
+        if len(pts) >= 2:
+            cv2.polylines(img, [pts], False, PATH_COLOUR, 2, cv2.LINE_AA)
+        if len(pts):
+            cv2.circle(img, tuple(int(v) for v in pts[0]), rad, START_COLOUR, -1, cv2.LINE_AA)
+            end = tuple(int(v) for v in pts[-1])
+            if finished:
+                cv2.rectangle(img, (end[0] - rad, end[1] - rad), (end[0] + rad, end[1] + rad),
+                              STOP_COLOUR, -1)
+            else:
+                cv2.circle(img, end, rad, PATH_COLOUR, -1, cv2.LINE_AA)
+            if heading is not None:
+                tip = (int(end[0] + 2.5 * rad * math.cos(heading)),
+                       int(end[1] - 2.5 * rad * math.sin(heading)))
+                cv2.arrowedLine(img, end, tip, PATH_COLOUR, 2, cv2.LINE_AA, tipLength=0.4)
+        return img
+
+
+def _caption(img: np.ndarray, lines: list[str]) -> np.ndarray:
+    pad = 22 * len(lines) + 8
+    out = np.full((img.shape[0] + pad, img.shape[1], 3), 255, dtype=np.uint8)
+    out[pad:] = img
+    for i, text in enumerate(lines):
+        cv2.putText(out, text, (6, 20 + 22 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (20, 20, 20), 1,
+                    cv2.LINE_AA)
+    return out
+
+
+def trajectory_figure(house, nav, goals, record: dict) -> np.ndarray:
+    """The RIM-paper style top-down figure of one finished episode (RGB uint8)."""
+    trajectory = record["trajectory"]
+    frame = MapFrame(house, nav, goals)
+    img = frame.with_path(trajectory, finished=True)
+    return _caption(img, [
+        f"episode {record['episode_id']}  {record['scene_id']}  goal: {record['object_category']}",
+        f"success {record['success']:.0f}  SPL {record['spl']:.3f}  DTG {record['distance_to_goal']:.2f} m  "
+        f"steps {record['steps']:.0f}  (start red, stop green, goals orange)"])
+
+
+class VideoRecorder:
+    """Writes one episode's MP4 (camera RGB beside the map with the path so far)."""
+
+    def __init__(self, path: Path, frame: MapFrame):
+        self.path, self.map = path, frame
+        self.tmp = path.with_name(f".{path.stem}.partial.mp4")
+        self.writer = None
+        self.size: tuple[int, int] | None = None
+
+    def add(self, rgb: np.ndarray, points, heading: float, finished: bool = False) -> None:
+        top = self.map.with_path(points, heading=heading, finished=finished)
+        scale = VIDEO_HEIGHT / top.shape[0]
+        top = cv2.resize(top, (max(1, round(top.shape[1] * scale)), VIDEO_HEIGHT),
+                         interpolation=cv2.INTER_AREA)
+        eye = cv2.resize(np.ascontiguousarray(rgb), (max(1, round(rgb.shape[1] * VIDEO_HEIGHT
+                                                                  / rgb.shape[0])), VIDEO_HEIGHT),
+                         interpolation=cv2.INTER_NEAREST)
+        image = np.concatenate([eye, top], axis=1)
+        if self.writer is None:
+            w = image.shape[1] + image.shape[1] % 2
+            self.size = (w, VIDEO_HEIGHT)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"),
+                                          VIDEO_FPS, self.size)
+            if not self.writer.isOpened():
+                self.writer = None
+                raise OSError(f"cv2.VideoWriter cannot write {self.tmp} with codec mp4v")
+        if image.shape[1] != self.size[0]:
+            image = np.pad(image, ((0, 0), (0, self.size[0] - image.shape[1]), (0, 0)))
+        self.writer.write(np.ascontiguousarray(image[..., ::-1]))
+
+    def finish(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+            if not self.tmp.is_file() or self.tmp.stat().st_size == 0:
+                raise OSError(f"cv2.VideoWriter wrote nothing to {self.tmp}")
+            os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+        try:
+            self.tmp.unlink()
+        except FileNotFoundError:
+            pass

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.tasks.evaluation import EPISODES_FILE, RUN_FILE, read_episode_results, read_json
+from rimbench.tasks.metrics import headline_measures
+from rimbench.tasks.results import EPISODES_FILE, RUN_FILE, read_episode_results, read_json
 
-KEYS = ("success", "spl", "soft_spl", "distance_to_goal")
 # run.json fields that must agree between every run compared
 SAME = ("benchmark", "split", "episode_set_hash")
 
@@ -31,9 +31,12 @@ def _load(directory: Path) -> tuple[dict, dict[str, dict]]:
 
 
 def paired_difference(side_a: list[dict[str, dict]], side_b: list[dict[str, dict]],
-                      keys=KEYS, n_boot: int = 2000, seed: int = 0) -> dict:
+                      keys=None, n_boot: int = 2000, seed: int = 0) -> dict:
     """side_a, side_b: runs as {episode_id: record}. Returns {"episodes", "houses", key:
-    {"a", "b", "diff", "ci_low", "ci_high"}} on the episodes every run holds."""
+    {"a", "b", "diff", "ci_low", "ci_high"}} on the episodes every run holds, for each of
+    `keys` (default: the headline measures)."""
+    if keys is None:
+        keys = [m.name for m in headline_measures()]
     common = set.intersection(*(set(run) for run in side_a + side_b))
     if not common:
         raise RimbenchError("the runs compared share no episodes")
@@ -85,9 +88,8 @@ def compare(side_a: list[str | Path], side_b: list[str | Path], n_boot: int = 20
              f"({len(side_b)} run{'s' * (len(side_b) > 1)}); {result['episodes']} paired episodes "
              f"in {result['houses']} houses, 95% CI by house-cluster bootstrap",
              "", "| Metric | A | B | A - B | 95% CI |", "|---|---:|---:|---:|---:|"]
-    labels = {"success": "SR", "spl": "SPL", "soft_spl": "SoftSPL", "distance_to_goal": "DTG (m)"}
-    for key in KEYS:
-        r = result[key]
-        lines.append(f"| {labels[key]} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | "
+    for measure in headline_measures():
+        r = result[measure.name]
+        lines.append(f"| {measure.label} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | "
                      f"[{r['ci_low']:+.3f}, {r['ci_high']:+.3f}] |")
     return "\n".join(lines)

@@ -18,12 +18,11 @@ from pathlib import Path
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable
-from rimbench.tasks.evaluation import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
-                                       read_json, summarize)
+from rimbench.tasks.metrics import headline_measures
+from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
+                                    read_json)
+from rimbench.tasks.summary import summarize
 
-COLUMNS = (("success", "SR", 3), ("spl", "SPL", 3), ("soft_spl", "SoftSPL", 3),
-           ("distance_to_goal", "DTG (m)", 2))
-CSV_NAMES = {"success": "sr", "spl": "spl", "soft_spl": "soft_spl", "distance_to_goal": "dtg"}
 # (summary field, what differs) that must agree between ranked results, in the order checked
 MUST_MATCH = (("benchmark", "benchmarks"), ("task", "task settings"), ("split", "splits"),
               ("episode_set_version", "episode-set versions"),
@@ -158,16 +157,17 @@ def _label(row: dict) -> str:
 
 
 def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
+    columns = headline_measures()
     lines = [f"# Leaderboard: {_md(title)}", "",
              "Ranked by SPL, then SR; 95% bootstrap confidence intervals in brackets.", "",
              "| Rank | Policy | Run | Camera | Weights | Episodes | "
-             + " | ".join(label for _, label, _ in COLUMNS) + " |",
-             "|---:|---|---|---|---|---:|" + "---:|" * len(COLUMNS)]
+             + " | ".join(m.label for m in columns) + " |",
+             "|---:|---|---|---|---|---:|" + "---:|" * len(columns)]
     for r in rows:
         o = r["summary"]["overall"]
         lines.append(f"| {r['rank']} | {_md(r['policy'])} | {_md(r['run'])} | {_md(r['camera'])} | "
                      f"{_md(r['weights'])} | {r['episodes']} | "
-                     + " | ".join(_cell(o.get(k), d) for k, _, d in COLUMNS) + " |")
+                     + " | ".join(_cell(o.get(m.name), m.digits) for m in columns) + " |")
     lines += ["", "## Per category (SR / SPL)", "",
               "| Category | Episodes | " + " | ".join(_md(_label(r)) for r in rows) + " |",
               "|---|---:|" + "---:|" * len(rows)]
@@ -188,9 +188,9 @@ def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
 def _csv(rows: list[dict], categories: list[str]) -> str:
     header = ["rank", "policy", "run", "path", "camera", "checkpoint_sha256",
               "encoder_fingerprint", "seed", "episodes"]
-    for key, _, _ in COLUMNS:
-        name = CSV_NAMES[key]
-        header += [name, f"{name}_ci_low", f"{name}_ci_high"]
+    columns = headline_measures()
+    for m in columns:
+        header += [m.csv_name, f"{m.csv_name}_ci_low", f"{m.csv_name}_ci_high"]
     for category in categories:
         header += [f"{category}_n", f"{category}_sr", f"{category}_spl"]
     buffer = io.StringIO()
@@ -202,8 +202,8 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
         line = [r["rank"], r["policy"], r["run"], r["path"], r["camera"],
                 weights.get("checkpoint_sha256", ""), weights.get("encoder_fingerprint", ""),
                 r["seed"], r["episodes"]]
-        for key, _, _ in COLUMNS:
-            stat = o.get(key) or {}
+        for m in columns:
+            stat = o.get(m.name) or {}
             line += [stat.get("mean", ""), stat.get("ci_low", ""), stat.get("ci_high", "")]
         for category in categories:
             stats = (r["summary"].get("per_category") or {}).get(category)
@@ -224,6 +224,7 @@ tr:nth-child(even) td{background:#fafafa}small{color:#666}"""
 
 def _html(title: str, rows: list[dict], categories: list[str]) -> str:
     e = html.escape
+    columns = headline_measures()
 
     def stat_cell(stat, digits):
         if not stat:
@@ -236,14 +237,14 @@ def _html(title: str, rows: list[dict], categories: list[str]) -> str:
              f"<h1>Leaderboard</h1><p>{e(title)}. Ranked by SPL, then SR; 95% bootstrap "
              f"confidence intervals in brackets.</p>",
              "<table><thead><tr><th>Rank</th><th>Policy</th><th>Run</th><th>Camera</th>"
-             "<th>Weights</th><th>Episodes</th>" + "".join(f"<th>{e(label)}</th>" for _, label, _ in COLUMNS)
+             "<th>Weights</th><th>Episodes</th>" + "".join(f"<th>{e(m.label)}</th>" for m in columns)
              + "</tr></thead><tbody>"]
     for r in rows:
         o = r["summary"]["overall"]
         parts.append(f'<tr><td class="n">{r["rank"]}</td><td>{e(r["policy"])}</td>'
                      f'<td title="{e(r["path"])}">{e(r["run"])}</td><td>{e(r["camera"])}</td>'
                      f'<td>{e(r["weights"])}</td><td class="n">{r["episodes"]}</td>'
-                     + "".join(stat_cell(o.get(k), d) for k, _, d in COLUMNS) + "</tr>")
+                     + "".join(stat_cell(o.get(m.name), m.digits) for m in columns) + "</tr>")
     parts.append("</tbody></table><h2>Per category (SR / SPL)</h2><table><thead><tr>"
                  "<th>Category</th>" + "".join(f"<th>{e(_label(r))}</th>" for r in rows)
                  + "</tr></thead><tbody>")

@@ -1,0 +1,372 @@
+"""Running a policy over episodes: env runners (one env in this process, or an AsyncVectorEnv
+of them) and the loop that steps them, seeds every episode and records each as it ends.
+
+Determinism: every episode's env reset is seeded from (seed, episode_id), and the policy's
+`reset` is given the episode's own policy seed (rimbench.policies.base.policy_seed, from the
+same pair); episodes never share state through the env, so per-episode results do not depend
+on the number of envs, on the order episodes run in, or on resuming.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import multiprocessing
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode
+from tqdm import tqdm
+
+from rimbench.errors import RimbenchError
+from rimbench.policies.base import policy_seed, reset_policy
+from rimbench.sim.camera import CameraSpec
+from rimbench.sim.views import VIDEO_ERRORS, MapFrame, VideoRecorder
+from rimbench.tasks.actions import NUM_ACTIONS, Action
+from rimbench.tasks.benchmark import Benchmark
+from rimbench.tasks.env import ObjectNavEnv
+from rimbench.tasks.episodes import Episode, EpisodeSet
+from rimbench.tasks.metrics import metric_keys
+from rimbench.tasks.results import ResultWriter, safe_name
+
+
+def episode_seed(seed: int, episode_id: str) -> int:
+    """The env reset seed of an episode: a stable 32-bit hash of (seed, episode_id)."""
+    digest = hashlib.sha256(f"{int(seed)}/{episode_id}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def share(items: list, parts: int) -> list[list]:
+    """`parts` contiguous, disjoint, nearly equal pieces of items (deterministic)."""
+    bounds = np.linspace(0, len(items), parts + 1).round().astype(int)
+    return [items[bounds[i]:bounds[i + 1]] for i in range(parts)]
+
+
+# ------------------------------------------------------------------------------------------
+# Env runners: one in-process env, or an AsyncVectorEnv
+# ------------------------------------------------------------------------------------------
+
+def _make_env(benchmark, split, camera, episodes, semantic, expert, lidar=False):
+    return ObjectNavEnv(benchmark=benchmark, split=split, camera=camera, episodes=episodes,
+                        semantic=semantic, expert=expert, lidar=lidar)
+
+
+def _make_worker_env(*args):
+    """_make_env in an AsyncVectorEnv worker: Ctrl-C is the main process's to handle (it
+    stops the workers), so a worker does not die half-way through a step on its own."""
+    if multiprocessing.parent_process() is not None:   # AsyncVectorEnv also calls it here once
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return _make_env(*args)
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What every env of a run is built from; `needs` are the policy's extra observations."""
+
+    benchmark: Benchmark
+    split: str
+    camera: CameraSpec
+    episode_set: EpisodeSet
+    episode_path: Path
+    needs: frozenset[str] = frozenset()
+
+    def open(self, num_envs: int) -> SingleRunner | VectorRunner:
+        """One env in this process, or `num_envs` in spawned workers."""
+        extras = ("semantic" in self.needs, "expert" in self.needs, "lidar" in self.needs)
+        if num_envs == 1:
+            return SingleRunner(_make_env(self.benchmark, self.split, self.camera,
+                                          self.episode_set, *extras))
+        # the workers load the episode set from its file rather than from a pickled copy
+        return VectorRunner([functools.partial(_make_worker_env, self.benchmark, self.split,
+                                               self.camera, str(self.episode_path), *extras)
+                             for _ in range(num_envs)])
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class SingleRunner:
+    num_envs = 1
+
+    def __init__(self, env):
+        self.env = env
+
+    def reset(self, slot: int, index: int, seed: int):
+        return self.env.reset(seed=seed, options={"episode_index": index})
+
+    def step(self, actions):
+        obs, _, terminated, truncated, info = self.env.step(int(actions[0]))
+        return [(obs, bool(terminated or truncated), info)]
+
+    def close(self, terminate: bool = False) -> None:
+        self.env.close()
+
+
+class VectorRunner:
+    """Sub-envs reset one at a time with a reset mask (autoreset disabled), stepped together."""
+
+    def __init__(self, env_fns):
+        # spawn: the workers start clean (no GL context or threads inherited from this process)
+        self.envs = AsyncVectorEnv(env_fns, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+        self.num_envs = len(env_fns)
+
+    @staticmethod
+    def _info(infos: dict, i: int) -> dict:
+        return {k: _plain(v[i]) for k, v in infos.items()
+                if not k.startswith("_") and bool(infos.get(f"_{k}", np.ones(i + 1, bool))[i])}
+
+    def reset(self, slot: int, index: int, seed: int):
+        mask = np.zeros(self.num_envs, dtype=np.bool_)
+        mask[slot] = True
+        seeds = [seed if i == slot else None for i in range(self.num_envs)]
+        obs, infos = self.envs.reset(seed=seeds, options={"reset_mask": mask,
+                                                          "episode_index": index})
+        return {k: v[slot] for k, v in obs.items()}, self._info(infos, slot)
+
+    def step(self, actions):
+        obs, _, terminated, truncated, infos = self.envs.step(np.asarray(actions, dtype=np.int64))
+        return [({k: v[i] for k, v in obs.items()}, bool(terminated[i] or truncated[i]),
+                 self._info(infos, i)) for i in range(self.num_envs)]
+
+    def close(self, terminate: bool = False) -> None:
+        if not terminate:
+            self.envs.close()
+            return
+        # after an error or Ctrl-C the workers may be mid-call (or interrupted themselves):
+        # stop them without talking to them
+        self.envs.closed = True   # keeps AsyncVectorEnv.__del__ from waiting on the workers
+        for process in self.envs.processes:
+            if process.is_alive():
+                process.terminate()
+        for pipe in self.envs.parent_pipes:
+            if pipe is not None:
+                pipe.close()
+        for process in self.envs.processes:
+            process.join(timeout=10)
+
+
+# ------------------------------------------------------------------------------------------
+# The episode loop
+# ------------------------------------------------------------------------------------------
+
+class EpisodeState:
+    """The bookkeeping of one running episode."""
+
+    def __init__(self, index: int, episode: Episode, seed: int, info: dict,
+                 video: VideoRecorder | None = None):
+        self.index, self.episode, self.seed = index, episode, seed
+        self.trajectory = [[round(float(v), 4) for v in info["position"]]]
+        self.actions: list[int] = []
+        self.started = time.perf_counter()
+        self.video = video
+
+    def step(self, action: int, info: dict) -> None:
+        self.actions.append(int(action))
+        self.trajectory.append([round(float(v), 4) for v in info["position"]])
+
+    def record(self, info: dict) -> dict:
+        """The episodes.jsonl record of the episode, ended with `info`."""
+        e = self.episode
+        rec = {"episode_id": e.episode_id, "episode_index": self.index, "scene_id": e.scene_id,
+               "object_category": e.object_category}
+        rec.update({k: float(info[k]) for k in metric_keys()})
+        rec.update(geodesic_distance=float(e.info.get("geodesic_distance", float("nan"))),
+                   seed=self.seed, trajectory=self.trajectory, actions=self.actions,
+                   wall_time_s=round(time.perf_counter() - self.started, 4))
+        return rec
+
+
+class EpisodeVideos:
+    """MP4s of some episodes (camera RGB beside the map with the path so far). After one fails
+    to write, no more are started and the run goes on without video."""
+
+    def __init__(self, directory: Path, episode_ids, scenes, episode_set: EpisodeSet):
+        self.directory, self.episode_ids = directory, set(episode_ids)
+        self.scenes, self.episode_set = scenes, episode_set   # scenes.get(id) -> (house, nav)
+        self.enabled = True
+
+    def recorder(self, episode: Episode) -> VideoRecorder | None:
+        if episode.episode_id not in self.episode_ids or not self.enabled:
+            return None
+        house, nav = self.scenes.get(episode.scene_id)
+        return VideoRecorder(self.directory / f"{safe_name(episode.episode_id)}.mp4",
+                             MapFrame(house, nav, self.episode_set.goals(episode)))
+
+    def frame(self, state: EpisodeState, obs: dict, info: dict, finished: bool) -> None:
+        """Add the episode's frame after reset or a step (and close its MP4 when it ends)."""
+        if state.video is None:
+            return
+        try:
+            state.video.add(np.asarray(obs["rgb"]), state.trajectory, float(info["heading"]),
+                            finished=finished)
+            if finished:
+                state.video.finish()
+        except VIDEO_ERRORS as exc:
+            state.video.abort()
+            state.video = None
+            self.enabled = False
+            print(f"rimbench: cannot write MP4 videos ({exc}); continuing without video",
+                  file=sys.stderr)
+
+
+class _Finished:
+    """Where finished episodes go: episodes.jsonl, the `finished` map and the progress bar."""
+
+    def __init__(self, results_path: Path, finished: dict, selected: list, label: str,
+                 progress: bool):
+        selected_ids = {e.episode_id for e in selected}
+        self.finished = finished
+        self.done = [finished[i] for i in finished if i in selected_ids]
+        self.bar = tqdm(total=len(selected), initial=len(self.done), unit="ep",
+                        disable=not progress, desc=label, dynamic_ncols=True)
+        self._postfix()
+        self.writer = ResultWriter(results_path)
+
+    def _postfix(self) -> None:
+        if self.done:
+            self.bar.set_postfix(SR=f"{np.mean([r['success'] for r in self.done]):.3f}",
+                                 SPL=f"{np.mean([r['spl'] for r in self.done]):.3f}",
+                                 refresh=False)
+
+    def add(self, record: dict) -> None:
+        self.writer.write(record)
+        self.finished[record["episode_id"]] = record
+        self.done.append(record)
+        self.bar.update(1)
+        self._postfix()
+
+    def close(self) -> None:
+        self.writer.close()
+        self.bar.close()
+
+
+@dataclass
+class _Slot:
+    """One env of the runner: its share of the episodes and the episode it runs now."""
+
+    queue: deque
+    episode: EpisodeState | None = None      # None once the share is done
+    observation: dict | None = None          # the latest, kept when the share is done
+    in_reach: bool = False                   # within the success region now (oracle stop)
+
+
+class EpisodeLoop:
+    """Steps a runner's envs together until every slot has run its share of the episodes.
+
+    The policy sees the whole batch on every step; a slot whose share is done is sent `stop`
+    and its results are ignored until the others finish. With oracle_stop the runner sends
+    `stop` for the policy the first step a slot stands within the success region.
+    """
+
+    def __init__(self, agent, runner, shares: list[list], seed: int, finished: _Finished,
+                 videos: EpisodeVideos, oracle_stop: bool = False):
+        self.agent, self.runner, self.seed = agent, runner, seed
+        self.finished, self.videos, self.oracle_stop = finished, videos, oracle_stop
+        self.slots = [_Slot(deque(part)) for part in shares]
+
+    def run(self) -> None:
+        for i in range(len(self.slots)):
+            self._start(i)
+        while any(slot.episode is not None for slot in self.slots):
+            actions = self._actions()
+            for i, (obs, ended, info) in enumerate(self.runner.step(actions)):
+                self._advance(i, actions[i], obs, ended, info)
+
+    def abort_videos(self) -> None:
+        """Drop the MP4s of the episodes still running (an interrupted run)."""
+        for slot in self.slots:
+            if slot.episode is not None and slot.episode.video is not None:
+                slot.episode.video.abort()
+
+    def _start(self, i: int) -> None:
+        """Reset slot i to the next episode of its share, or leave it idle when there is none."""
+        slot = self.slots[i]
+        slot.episode = None
+        if not slot.queue:
+            return
+        index, episode = slot.queue.popleft()
+        seed = episode_seed(self.seed, episode.episode_id)
+        obs, info = self.runner.reset(i, index, seed)
+        reset_policy(self.agent, i, int(np.asarray(obs["objectgoal"]).reshape(-1)[0]),
+                     policy_seed(self.seed, episode.episode_id))
+        slot.episode = EpisodeState(index, episode, seed, info, self.videos.recorder(episode))
+        slot.observation = obs
+        slot.in_reach = bool(info.get("oracle_success", 0.0))
+        self.videos.frame(slot.episode, obs, info, finished=False)
+
+    def _actions(self) -> list[int]:
+        """What to send every env: the policy's action, or `stop` (idle slot; oracle stop)."""
+        batch = {k: np.stack([np.asarray(slot.observation[k]) for slot in self.slots])
+                 for k in self.slots[0].observation}
+        actions = np.asarray(self.agent.act(batch)).reshape(-1)
+        if actions.shape[0] != len(self.slots):
+            raise RimbenchError(f"policy {getattr(self.agent, 'name', self.agent)} returned "
+                                f"{actions.shape[0]} actions for a batch of {len(self.slots)}")
+        send = []
+        for slot, action in zip(self.slots, actions):
+            if slot.episode is None:
+                send.append(int(Action.STOP))
+                continue
+            a = int(action)
+            if not 0 <= a < NUM_ACTIONS:
+                raise RimbenchError(f"policy {getattr(self.agent, 'name', self.agent)} returned "
+                                    f"action {a}; expected 0..{NUM_ACTIONS - 1}")
+            send.append(int(Action.STOP) if self.oracle_stop and slot.in_reach else a)
+        return send
+
+    def _advance(self, i: int, action: int, obs: dict, ended: bool, info: dict) -> None:
+        """Book slot i's step; record an ended episode and start the slot's next one."""
+        slot = self.slots[i]
+        state = slot.episode
+        if state is None:
+            return
+        state.step(action, info)
+        slot.observation = obs
+        slot.in_reach = bool(info.get("oracle_success", 0.0))
+        self.videos.frame(state, obs, info, finished=ended)
+        if ended:
+            self.finished.add(state.record(info))
+            self._start(i)
+
+
+def run_episodes(agent, envs: EnvSpec, pending: list[tuple[int, Episode]], finished: dict,
+                 selected: list[Episode], num_envs: int, seed: int, results_path: Path,
+                 videos: EpisodeVideos, progress: bool = True, oracle_stop: bool = False) -> None:
+    """Run the `pending` (index, episode) pairs of `selected` in `num_envs` envs, each env on
+    a contiguous share (few houses each, so few scene loads). Every finished episode's record
+    is appended to results_path and put into `finished` (episode id -> record) as it ends;
+    after Ctrl-C or an error the workers are stopped and what finished stays on disk."""
+    label = f"{envs.benchmark.name}/{envs.split} {getattr(agent, 'name', '')}".strip()
+    sink = _Finished(results_path, finished, selected, label, progress)
+    runner = loop = None
+    interrupted = False
+    try:
+        runner = envs.open(num_envs)
+        loop = EpisodeLoop(agent, runner, share(pending, num_envs), seed, sink, videos,
+                           oracle_stop)
+        loop.run()
+    except KeyboardInterrupt:
+        interrupted = True
+        print(f"rimbench: interrupted with {len(sink.done)} of {len(selected)} episodes in "
+              f"{results_path}; run the same command again to resume", file=sys.stderr)
+        raise
+    except BaseException:
+        interrupted = True   # the workers may be mid-call: stop them rather than wait
+        raise
+    finally:
+        if loop is not None:
+            loop.abort_videos()
+        sink.close()
+        if runner is not None:
+            runner.close(terminate=interrupted)
