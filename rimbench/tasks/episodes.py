@@ -22,11 +22,14 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes
-from rimbench.scenes.house import House, view_region
+from rimbench.robots.embodiment import get_embodiment
+from rimbench.scenes.house import House, generate_house, load_house, view_region
 from rimbench.scenes.navigability import GeodesicField, NavigationMesh
+from rimbench.scenes.splits import split_seeds
 
 FORMAT_VERSION = "1"
 VIEW_POINT_SPACING = 0.1     # m between view points (every other 5 cm navigability cell)
@@ -345,12 +348,7 @@ def generate_episode_set(benchmark, split: str, seeds=None, per_house: int | Non
     `seeds` may also name scenes by id (an imported scan, `import/NAME-HASH`): its sampling
     seed is then a stable hash of the id, so an imported scene becomes an episode set too.
     """
-    from tqdm import tqdm
-
-    from rimbench.robots.embodiment import get_embodiment
-    from rimbench.scenes.house import load_house
-    from rimbench.scenes.splits import split_seeds
-    from rimbench.tasks.env import house_for_scene
+    from rimbench.tasks.env import house_for_scene   # env imports this module: lazy
 
     embodiment = get_embodiment(benchmark.robot)
     camera = benchmark.camera()
@@ -389,11 +387,6 @@ def check_episode_set(benchmark, split: str, scenes=None, full: bool = False,
     file. `scenes` limits the check to some scene ids (a CI sample). Use a fresh RIMBENCH_CACHE:
     only the convex decompositions are read from it, but a stale one could hide a change.
     """
-    from tqdm import tqdm
-
-    from rimbench.robots.embodiment import get_embodiment
-    from rimbench.scenes.house import generate_house
-
     path = benchmark.episode_file(split)
     episode_set = EpisodeSet.load(path)
     embodiment = get_embodiment(benchmark.robot)

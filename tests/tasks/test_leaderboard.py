@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from rimbench.errors import RimbenchError
-from rimbench.tasks.evaluation import summarize, summary_markdown
 from rimbench.tasks.leaderboard import leaderboard, load_summary
+from rimbench.tasks.summary import summarize, summary_markdown
 
 HASH = "ab" * 32
 CATEGORIES = ("bed", "chair")

@@ -1,12 +1,17 @@
-"""Metrics on hand-computed episodes, dependency ordering, and aggregation."""
+"""Metrics on hand-computed episodes, dependency ordering, the measure registry, aggregation."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 
 from rimbench.errors import RimbenchError
+from rimbench.tasks.compare import compare
+from rimbench.tasks.leaderboard import leaderboard
 from rimbench.tasks.metrics import (
+    MEASURES,
     SPL,
     Collisions,
     DistanceToGoal,
@@ -20,7 +25,11 @@ from rimbench.tasks.metrics import (
     Success,
     aggregate,
     default_measures,
+    headline_measures,
+    metric_keys,
+    register_measure,
 )
+from rimbench.tasks.summary import summarize, summary_markdown
 
 
 def run_episode(steps, start=(0.0, 0.0), d0=None, success_distance=0.1):
@@ -299,6 +308,69 @@ def test_unknown_dependency_and_duplicates_raise():
         MeasureSet([DistanceToGoal(), PathLength(), SPL()])
     with pytest.raises(RimbenchError, match="more than once"):
         MeasureSet([Steps(), Steps()])
+
+
+# ---------------------------------------------------------------- the registry
+
+
+def test_registry_holds_the_builtin_measures_in_reporting_order():
+    assert metric_keys() == (
+        "success", "spl", "soft_spl", "distance_to_goal",
+        "oracle_success", "path_length", "steps", "collisions",
+    )
+    assert [(m.name, m.label, m.digits, m.csv_name) for m in headline_measures()] == [
+        ("success", "SR", 3, "sr"), ("spl", "SPL", 3, "spl"),
+        ("soft_spl", "SoftSPL", 3, "soft_spl"), ("distance_to_goal", "DTG (m)", 2, "dtg"),
+    ]
+    assert set(default_measures().names) == set(metric_keys())
+    with pytest.raises(RimbenchError, match="registered twice"):
+        register_measure("SPL again")(SPL)
+
+
+@pytest.fixture
+def turns_measure():
+    """A measure registered for one test: counts the steps that did not move the agent."""
+
+    @register_measure("Turns", digits=1, headline=True)
+    class Turns(Measure):
+        name = "turns"
+        depends_on = ("path_length",)
+
+        def reset(self, state, measures):
+            self.value, self._last = 0.0, 0.0
+
+        def update(self, state, measures):
+            self.value += float(measures["path_length"] == self._last)
+            self._last = measures["path_length"]
+
+    yield Turns
+    del MEASURES["turns"]
+
+
+def test_one_registration_reaches_measures_summaries_leaderboard_and_compare(
+    turns_measure, tmp_path
+):
+    values = run_episode([{"pos": (0.0, 0.0), "d": 1.0}, {"pos": (1.0, 0.0), "d": 0.0}], d0=1.0)
+    assert values["turns"] == 1.0
+    records = [{"episode_id": str(i), "scene_id": "h", "object_category": "bed", **values}
+               for i in range(3)]
+    info = {"benchmark": "b", "split": "val", "episode_set_hash": "x", "policy": "p"}
+    summary = summarize(records, info)
+    assert summary["overall"]["turns"]["mean"] == 1.0
+    assert "| Turns | 1.0 | [1.0, 1.0] |" in summary_markdown(summary)
+    assert "| Category | Episodes | SR | SPL | SoftSPL | DTG (m) | Turns |" in summary_markdown(
+        summary
+    )
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "run.json").write_text(json.dumps(info))
+        (tmp_path / name / "episodes.jsonl").write_text(
+            "".join(json.dumps(r) + "\n" for r in records)
+        )
+    board = leaderboard([tmp_path / "a", tmp_path / "b"], out=tmp_path / "board")
+    assert "| Turns |" in board
+    assert "turns_ci_low" in (tmp_path / "board" / "leaderboard.csv").read_text()
+    assert "| Turns | 1.000 | 1.000 | +0.000 |" in compare([tmp_path / "a"], [tmp_path / "b"])
 
 
 # ---------------------------------------------------------------- aggregation
