@@ -99,7 +99,8 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
         raise RimbenchError(f"{episode_path} holds no episodes")
     policy_kwargs = dict(policy_kwargs or {})
     if oracle_stop:
-        policy_kwargs["own_stop"] = _withheld_stop(policy)
+        _check_own_stop(policy)
+        policy_kwargs["own_stop"] = False
     out = Path(out) if out is not None else default_out(bench, split, str(policy), seed)
     run_info = new_run_info(bench, split, episode_set, episode_path, policy, policy_kwargs,
                             camera_spec, seed, oracle_stop)
@@ -138,12 +139,11 @@ def _episode_set(bench: Benchmark, split: str, episode_file) -> tuple[Path, Epis
     return episode_path, episode_set
 
 
-def _withheld_stop(policy: str) -> bool:
-    """own_stop=False for the oracle stop, refused for a policy that cannot take it."""
+def _check_own_stop(policy: str) -> None:
+    """The oracle stop builds the policy with own_stop=False: refuse one without the option."""
     if "own_stop" not in inspect.signature(policy_class(str(policy))).parameters:
         raise RimbenchError(f"oracle stop: policy '{policy}' cannot withhold its own stop "
                             f"(it takes no own_stop option)")
-    return False
 
 
 def _evaluate_locked(policy, envs: EnvSpec, selected: list[Episode], workers, seed, out: Path,

@@ -18,7 +18,8 @@ from rimbench.io import atomic_write_text, file_sha256
 from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.benchmark import Benchmark
 from rimbench.tasks.episodes import EpisodeSet
-from rimbench.tasks.results import EPISODES_FILE, RUN_FILE, jsonable, read_json, safe_name, timestamp
+from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, jsonable, read_json, safe_name,
+                                    timestamp)
 
 try:
     import fcntl
