@@ -11,6 +11,7 @@ import pytest
 
 from rimbench.resources import library_versions
 from rimbench.scenes import canonical, convex
+from rimbench.tasks import episodes
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.episodes import check_episode_set
 
@@ -32,16 +33,14 @@ def test_committed_episodes_match_the_houses_built_here(benchmark, split, tmp_pa
 
 
 def test_the_check_reports_a_changed_house(monkeypatch):
-    from rimbench.scenes import house as house_module
-
-    real = house_module.generate_house
+    real = episodes.generate_house
 
     def moved(seed, *args):
         house = real(seed, *args)
         house.xml = house.xml.replace("<worldbody>", "<worldbody><geom size='0.1'/>", 1)
         return house
 
-    monkeypatch.setattr(house_module, "generate_house", moved)
+    monkeypatch.setattr(episodes, "generate_house", moved)   # the name check_episode_set calls
     problems = check_episode_set(get_benchmark("objectnav-tiago"), "val",
                                  scenes=["rimbench-v1/house_000003"])
     assert len(problems) == 1 and "content hash" in problems[0]
@@ -83,7 +82,6 @@ def test_episodes_check_command_exits_1_on_a_difference(monkeypatch):
     from click.testing import CliRunner
 
     from rimbench.cli import main
-    from rimbench.tasks import episodes
 
     monkeypatch.setattr(episodes, "check_episode_set",
                         lambda *a, **k: ["rimbench-v1/house_000003: content hash 0, val.json.gz records 1"])
