@@ -1,32 +1,11 @@
 """Pretraining the small-CNN RGB-D encoder on frames rendered in train-split houses.
 
-- `collect_frames(...)`: RGB-D and semantic frames at random navigable poses (uniform over
-  the navigable area, random yaw; the camera's own tilt, and with probability `tilt_prob`
-  one look-up or look-down step of the benchmark's tilt angle where the tilt joint allows),
-  rendered with the benchmark's robot and camera exactly as the environment builds them
-  (rimbench.sim.world.World, rimbench.sim.render.Renderer, House.navmesh, House.object_of_geom).
-  A share `near_prob` of the frames is taken instead inside a random labelled object's view
-  region (navigable cells within 1 m of its footprint, where ObjectNav's view points lie),
-  looking towards it (yaw jittered by up to 45 deg): uniform poses rarely stand where an
-  episode ends, and those are the frames the learned stop must tell apart.
-  Targets per frame from rimbench.training.targets.semantic_targets (shared with the
-  demonstrations): `area` (N, C) the pixel fraction of each category and `presence` (N, C)
-  = area >= PRESENCE_FRACTION (0.1%, 20 px at 160 x 120); and `near` (N, C): the category is
-  present and the camera stands in the view region of one of its instances, i.e. "a stop
-  here for this category would be at its goal" (the success region itself is the view
-  points, a subset of the region).
-- `pretrain_small_encoder(...)`: trains `SmallCNNEncoder` with auxiliary heads, drops them
-  and saves the frozen encoder with its provenance. Heads: RGB features -> per-category
-  presence (BCE) and area (smooth L1 on sqrt(area), which spreads the many small objects);
-  depth features -> a 30 x 40 depth map (L1 on depth / far clip) and presence (BCE); both
-  towers' features together -> near (BCE).
-  AdamW, cosine learning rate with a short warm-up, grad-norm clip 5, random horizontal
-  flips; at the end BatchNorm's running statistics are recomputed exactly on up to 2,048
-  train frames under the final weights (what the frozen encoder then applies). About 10%
-  of the frames are held out for validation: whole houses when there are at least 10, else
-  random frames. Deterministic given the seed (on one machine and torch version).
-
-torch and the renderer load when a function runs.
+- `collect_frames(...)`: RGB-D and semantic frames at random navigable poses, rendered with
+  the benchmark's robot and camera exactly as the environment builds them, a share of them
+  in a labelled object's view region facing it (where an episode's stop is decided), with
+  per-category `presence`, `area` and `near` targets.
+- `pretrain_small_encoder(...)`: trains `SmallCNNEncoder` with auxiliary heads on them,
+  drops the heads and saves the frozen encoder with its provenance.
 """
 
 from __future__ import annotations
@@ -35,12 +14,27 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm import tqdm
 
+import rimbench
 from rimbench.errors import RimbenchError
 from rimbench.io import check_writable
+from rimbench.policies.encoders import SmallCNN, SmallCNNConfig, SmallCNNEncoder
 from rimbench.resources import source_revision
+from rimbench.robots.embodiment import get_embodiment
+from rimbench.scenes.house import load_house, view_region
+from rimbench.scenes.splits import split_names, split_seeds
+from rimbench.sim.camera import CameraSpec
+from rimbench.sim.render import Renderer
+from rimbench.sim.world import World
+from rimbench.tasks.benchmark import Benchmark, get_benchmark
+from rimbench.tasks.env import geom_category_map
 from rimbench.training.targets import PRESENCE_FRACTION, semantic_targets
 
 TILT_PROB = 1 / 3               # share of frames looking one tilt step up or down
@@ -87,14 +81,10 @@ def presence_min_pixels(height: int, width: int) -> int:
 
 
 def _benchmark(benchmark):
-    from rimbench.tasks.benchmark import Benchmark, get_benchmark
-
     return benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
 
 
 def _camera(bench, camera):
-    from rimbench.sim.camera import CameraSpec
-
     if isinstance(camera, CameraSpec):
         return camera
     return bench.camera(**(camera or {}))
@@ -102,8 +92,6 @@ def _camera(bench, camera):
 
 def train_seeds(houses=None) -> list[int]:
     """The first `houses` seeds of the train scene split (all of them for None)."""
-    from rimbench.scenes.splits import split_seeds
-
     seeds = list(split_seeds("train"))
     if houses is None:
         return seeds
@@ -115,8 +103,6 @@ def train_seeds(houses=None) -> list[int]:
 
 
 def _check_train_seeds(seeds) -> list[int]:
-    from rimbench.scenes.splits import split_names, split_seeds
-
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise RimbenchError("collect_frames: no house seeds given")
@@ -142,8 +128,6 @@ class _ViewRegions:
 
 
 def _view_regions(house, nav, categories) -> _ViewRegions:
-    from rimbench.scenes.house import view_region
-
     index = {c: i for i, c in enumerate(categories)}
     masks = np.zeros((len(categories), *nav.navigable.shape), dtype=bool)
     instances = []
@@ -195,6 +179,93 @@ def _in_regions(nav, regions: _ViewRegions, xy) -> np.ndarray:
     return regions.masks[:, r, c].copy()
 
 
+def _frame_seeds(seeds) -> list[int]:
+    """collect_frames' house seeds: an int n is the first n train houses, None the first 20."""
+    if seeds is None:
+        seeds = train_seeds(20)
+    elif isinstance(seeds, (int, np.integer)):
+        seeds = train_seeds(int(seeds))
+    return _check_train_seeds(seeds)
+
+
+@dataclass(frozen=True)
+class _FrameRecipe:
+    """How collect_frames renders a house: the benchmark's robot and camera, how many
+    frames, and the share of them tilted or facing a labelled object."""
+
+    bench: Benchmark
+    spec: CameraSpec
+    embodiment: object
+    per_house: int
+    rng_seed: int
+    tilt_prob: float
+    near_prob: float
+
+
+def _empty_frames(recipe: _FrameRecipe, seeds: list[int]) -> FrameSet:
+    """A FrameSet of every house's frames, its arrays to be filled house by house."""
+    n, C = recipe.per_house * len(seeds), len(recipe.bench.categories)
+    H, W = recipe.spec.height, recipe.spec.width
+    return FrameSet(rgb=np.empty((n, H, W, 3), dtype=np.uint8),
+                    depth=np.empty((n, H, W, 1), dtype=np.float16),
+                    presence=np.zeros((n, C), dtype=bool), area=np.zeros((n, C), dtype=np.float32),
+                    near=np.zeros((n, C), dtype=bool),
+                    house=np.repeat(np.asarray(seeds, dtype=np.int64), recipe.per_house),
+                    pose=np.zeros((n, 4), dtype=np.float64),
+                    categories=tuple(recipe.bench.categories),
+                    depth_range=tuple(recipe.spec.depth_range), camera=recipe.spec.name,
+                    benchmark=recipe.bench.name)
+
+
+def _frame_tilts(rng, world, recipe: _FrameRecipe) -> list[float]:
+    """Per frame the camera tilt (deg): its own, or with probability tilt_prob one tilt step
+    up or down where the tilt joint allows."""
+    step = float(recipe.bench.tilt_angle_deg)
+    base_tilt = world.camera_tilt_deg()
+    lo, hi = world.tilt_range_deg()
+    options = [t for t in (base_tilt + step, base_tilt - step) if lo - 1e-6 <= t <= hi + 1e-6]
+    tilted = rng.random(recipe.per_house) < recipe.tilt_prob
+    choice = rng.integers(0, max(1, len(options)), recipe.per_house)
+    return [float(np.clip(options[choice[i]] if (tilted[i] and options) else base_tilt, lo, hi))
+            for i in range(recipe.per_house)]
+
+
+def _render_house(recipe: _FrameRecipe, seed: int, frames: FrameSet, start: int, bar) -> None:
+    """Render house `seed`'s frames into frames[start:start + per_house]. Its poses depend
+    only on (rng_seed, seed): uniform over the navigable area with a random yaw, a share
+    near_prob moved into view regions facing an object."""
+    spec, categories = recipe.spec, frames.categories
+    house = load_house(seed)
+    world = World(spec, embodiment=recipe.embodiment, scene=house.mjcf_model())
+    renderer = Renderer(world.model, spec.width, spec.height)
+    try:
+        nav = house.navmesh(recipe.embodiment.radius, recipe.embodiment.height)
+        geom_category = geom_category_map(house, world.model, categories)
+        rng = np.random.default_rng([int(recipe.rng_seed), int(seed)])
+        positions = nav.sample(rng, recipe.per_house)
+        yaws = rng.uniform(-math.pi, math.pi, recipe.per_house)
+        regions = _view_regions(house, nav, categories)
+        _face_objects(rng, nav, regions, positions, yaws, recipe.near_prob)
+        tilts = _frame_tilts(rng, world, recipe)
+        for i in range(recipe.per_house):
+            k = start + i
+            world.set_tilt_deg(tilts[i])
+            world.set_base_pose(float(positions[i, 0]), float(positions[i, 1]), float(yaws[i]))
+            frame = renderer.render(world.data, world.camera_id, depth_range=spec.depth_range,
+                                    noise=spec.noise_model, rng=rng, segmentation=True)
+            frames.rgb[k] = frame.rgb
+            frames.pose[k] = (positions[i, 0], positions[i, 1], yaws[i], world.camera_tilt_deg())
+            frames.depth[k, ..., 0] = frame.depth
+            seg = frame.segmentation
+            semantic = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
+            frames.presence[k], frames.area[k] = semantic_targets(semantic, len(categories))
+            # "a stop here for this category would be at its goal"
+            frames.near[k] = frames.presence[k] & _in_regions(nav, regions, positions[i])
+            bar.update(1)
+    finally:
+        renderer.close()
+
+
 def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: int = 400,
                    rng_seed: int = 0, progress: bool = True, camera=None,
                    tilt_prob: float = TILT_PROB, near_prob: float = NEAR_PROB) -> FrameSet:
@@ -203,92 +274,35 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
     benchmark: a name, a TOML path or a Benchmark (robot + camera). seeds: house seeds (an
     int n: the first n train houses; None: the first 20). camera: CameraSpec field
     overrides (e.g. {"width": 80, "height": 60}) or a CameraSpec. Poses of a house depend
-    only on (rng_seed, house seed).
+    only on (rng_seed, house seed). Targets per frame (rimbench.training.targets, shared
+    with the demonstrations): `area` the pixel fraction of each category, `presence` area
+    >= PRESENCE_FRACTION, and `near`: present, and the camera stands in the view region
+    of one of its instances (navigable cells within 1 m of its footprint).
     """
-    import rimbench  # noqa: F401  (GL backend before mujoco)
-    from tqdm import tqdm
-
-    from rimbench.robots.embodiment import get_embodiment
-    from rimbench.scenes.house import load_house
-    from rimbench.sim.render import Renderer
-    from rimbench.sim.world import World
-    from rimbench.tasks.env import geom_category_map
-
     bench = _benchmark(benchmark)
     spec = _camera(bench, camera)
-    if seeds is None:
-        seeds = train_seeds(20)
-    elif isinstance(seeds, (int, np.integer)):
-        seeds = train_seeds(int(seeds))
-    seeds = _check_train_seeds(seeds)
+    seeds = _frame_seeds(seeds)
     per_house = int(frames_per_house)
     if per_house < 1:
         raise RimbenchError(f"frames_per_house={frames_per_house}: must be >= 1")
     if not 0.0 <= float(near_prob) <= 1.0:
         raise RimbenchError(f"near_prob={near_prob}: must be in [0, 1]")
-    embodiment = get_embodiment(bench.robot)
-    categories = tuple(bench.categories)
-    C = len(categories)
-    H, W = spec.height, spec.width
-    n = per_house * len(seeds)
-    rgb = np.empty((n, H, W, 3), dtype=np.uint8)
-    depth = np.empty((n, H, W, 1), dtype=np.float16)
-    area = np.zeros((n, C), dtype=np.float32)
-    presence = np.zeros((n, C), dtype=bool)
-    near = np.zeros((n, C), dtype=bool)
-    pose = np.zeros((n, 4), dtype=np.float64)
-    house_of = np.repeat(np.asarray(seeds, dtype=np.int64), per_house)
-    min_pixels = presence_min_pixels(H, W)
-    step = float(bench.tilt_angle_deg)
-    bar = tqdm(total=n, desc="frames", unit="frame", disable=not progress, dynamic_ncols=True)
-    k = 0
+    recipe = _FrameRecipe(bench, spec, get_embodiment(bench.robot), per_house, rng_seed,
+                          tilt_prob, near_prob)
+    frames = _empty_frames(recipe, seeds)
+    bar = tqdm(total=len(frames), desc="frames", unit="frame", disable=not progress,
+               dynamic_ncols=True)
     try:
-        for seed in seeds:
+        for h, seed in enumerate(seeds):
             bar.set_postfix_str(f"house {seed}")
-            house = load_house(seed)
-            world = World(spec, embodiment=embodiment, scene=house.mjcf_model())
-            renderer = Renderer(world.model, W, H)
-            try:
-                nav = house.navmesh(embodiment.radius, embodiment.height)
-                geom_category = geom_category_map(house, world.model, categories)
-                rng = np.random.default_rng([int(rng_seed), int(seed)])
-                positions = nav.sample(rng, per_house)
-                yaws = rng.uniform(-math.pi, math.pi, per_house)
-                regions = _view_regions(house, nav, categories)
-                _face_objects(rng, nav, regions, positions, yaws, near_prob)
-                base_tilt = world.camera_tilt_deg()
-                lo, hi = world.tilt_range_deg()
-                options = [t for t in (base_tilt + step, base_tilt - step)
-                           if lo - 1e-6 <= t <= hi + 1e-6]
-                tilted = rng.random(per_house) < tilt_prob
-                choice = rng.integers(0, max(1, len(options)), per_house)
-                for i in range(per_house):
-                    tilt = options[choice[i]] if (tilted[i] and options) else base_tilt
-                    world.set_tilt_deg(float(np.clip(tilt, lo, hi)))
-                    world.set_base_pose(float(positions[i, 0]), float(positions[i, 1]),
-                                        float(yaws[i]))
-                    frame = renderer.render(world.data, world.camera_id,
-                                            depth_range=spec.depth_range,
-                                            noise=spec.noise_model, rng=rng, segmentation=True)
-                    rgb[k] = frame.rgb
-                    pose[k] = (positions[i, 0], positions[i, 1], yaws[i], world.camera_tilt_deg())
-                    depth[k, ..., 0] = frame.depth
-                    seg = frame.segmentation
-                    sem = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
-                    presence[k], area[k] = semantic_targets(sem, C)
-                    near[k] = presence[k] & _in_regions(nav, regions, positions[i])
-                    k += 1
-                    bar.update(1)
-            finally:
-                renderer.close()
+            _render_house(recipe, seed, frames, h * per_house, bar)
     finally:
         bar.close()
-    return FrameSet(rgb=rgb, depth=depth, presence=presence, area=area, near=near, house=house_of,
-                    pose=pose, categories=categories, depth_range=tuple(spec.depth_range),
-                    camera=spec.name, benchmark=bench.name,
-                    info={"image": [H, W], "rng_seed": int(rng_seed), "tilt_prob": tilt_prob,
-                          "near_prob": float(near_prob),
-                          "presence_min_pixels": min_pixels, "frames_per_house": per_house})
+    frames.info = {"image": [spec.height, spec.width], "rng_seed": int(rng_seed),
+                   "tilt_prob": tilt_prob, "near_prob": float(near_prob),
+                   "presence_min_pixels": presence_min_pixels(spec.height, spec.width),
+                   "frames_per_house": per_house}
+    return frames
 
 
 # ----------------------------------------------------------------------------- training
@@ -330,8 +344,6 @@ def _split(frames: FrameSet, seed: int) -> tuple[np.ndarray, np.ndarray, str]:
 
 
 def _make_heads(config, categories: int, near: bool = True):
-    from torch import nn
-
     h, w = DEPTH_TARGET_SIZE
     heads = nn.ModuleDict({
         "rgb_presence": nn.Linear(config.rgb_dim, categories),
@@ -349,9 +361,6 @@ class _Batches:
     """Tensors of a FrameSet, preprocessed by the encoder's own preprocessing, in chunks."""
 
     def __init__(self, net, frames: FrameSet, index: np.ndarray):
-        import torch
-        import torch.nn.functional as F
-
         self.index = index
         self.frames = frames
         self.net = net
@@ -380,8 +389,6 @@ class _Batches:
 
     def get(self, rows, flip=None):
         """Inputs and targets of local rows; `flip` (bool tensor) mirrors some left-right."""
-        import torch
-
         rows_np = np.asarray(rows)
         idx = self.index[rows_np]
         rgb = self.net.preprocess_rgb(torch.from_numpy(self.frames.rgb[idx]))
@@ -398,9 +405,6 @@ class _Batches:
 
 
 def _losses(net, heads, rgb, depth, targets) -> dict:
-    import torch
-    import torch.nn.functional as F
-
     fr, fd = net(rgb, depth)
     out = {"rgb_presence": heads["rgb_presence"](fr), "rgb_area": heads["rgb_area"](fr),
            "depth_presence": heads["depth_presence"](fd),
@@ -421,8 +425,6 @@ def _losses(net, heads, rgb, depth, targets) -> dict:
 
 def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
     """Mean losses, presence accuracy and mAP (RGB and depth heads), depth error in metres."""
-    import torch
-
     if len(data) == 0:
         return {}
     net.eval(), heads.eval()
@@ -459,9 +461,6 @@ def _evaluate(net, heads, data: _Batches, far: float, batch: int = 256) -> dict:
 def _recalibrate_batchnorm(net, data: _Batches, max_frames: int = 2048, batch: int = 128) -> int:
     """Replace BatchNorm's running averages by exact statistics of (up to max_frames) train
     frames under the final weights; returns the frame count (0 without BatchNorm)."""
-    import torch
-    from torch import nn
-
     norms = [m for m in net.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
     if not norms or len(data) == 0:
         return 0
@@ -493,6 +492,121 @@ def _round(metrics: dict) -> dict:
     return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in metrics.items()}
 
 
+def _warmup_cosine(lr: float, total: int) -> Callable[[int], float]:
+    """The learning rate at each step: a linear warm-up over min(200, total / 10) steps, then
+    a cosine from lr down to 5% of it."""
+    warmup = min(200, total // 10)
+
+    def lr_at(step: int) -> float:
+        if step < warmup:
+            return lr * (step + 1) / warmup
+        progress = (step - warmup) / max(1, total - warmup)
+        return lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+    return lr_at
+
+
+@dataclass
+class _Pretraining:
+    """The encoder, its auxiliary heads, their optimiser and the frames they train on."""
+
+    net: SmallCNN
+    heads: nn.ModuleDict
+    params: list
+    optimizer: torch.optim.Optimizer
+    train_data: _Batches
+    val_data: _Batches
+    val_split: str                  # how the validation frames were chosen
+    far: float                      # depth far clip (m): the depth map's scale
+    batch: int
+    lr_at: Callable[[int], float]
+    generator: torch.Generator      # batch order and flips
+    step: int = 0
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return math.ceil(len(self.train_data) / self.batch)
+
+
+def _start_pretraining(config, data: FrameSet, seed: int, lr: float, weight_decay: float,
+                       batch: int, epochs: int, near_head: bool) -> _Pretraining:
+    """Seeded initial weights, AdamW, and the train / validation split (whole houses when
+    there are at least 10, else random frames)."""
+    torch.manual_seed(int(seed))
+    net = SmallCNN(config)
+    heads = _make_heads(config, len(data.categories), near=near_head)
+    params = list(net.parameters()) + list(heads.parameters())
+    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+    train_idx, val_idx, how = _split(data, seed)
+    train_data, val_data = _Batches(net, data, train_idx), _Batches(net, data, val_idx)
+    total = math.ceil(len(train_data) / int(batch)) * int(epochs)
+    return _Pretraining(net, heads, params, optimizer, train_data, val_data, how,
+                        far=float(config.depth_range[1]), batch=int(batch),
+                        lr_at=_warmup_cosine(lr, total),
+                        generator=torch.Generator().manual_seed(int(seed)))
+
+
+def _train_epoch(run: _Pretraining, desc: str, progress: bool) -> dict:
+    """One pass over the train frames in random order, half of them mirrored; -> the mean
+    train losses."""
+    run.net.train(), run.heads.train()
+    order = torch.randperm(len(run.train_data), generator=run.generator).numpy()
+    sums: dict[str, float] = {}
+    seen = 0
+    bar = tqdm(range(run.steps_per_epoch), desc=desc, unit="step", disable=not progress,
+               dynamic_ncols=True, leave=False)
+    for b in bar:
+        rows = order[b * run.batch:(b + 1) * run.batch]
+        flip = torch.rand(len(rows), generator=run.generator) < 0.5
+        rgb, depth, targets = run.train_data.get(rows, flip=flip)
+        for group in run.optimizer.param_groups:
+            group["lr"] = run.lr_at(run.step)
+        losses = _losses(run.net, run.heads, rgb, depth, targets)["losses"]
+        run.optimizer.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        torch.nn.utils.clip_grad_norm_(run.params, 5.0)
+        run.optimizer.step()
+        run.step += 1
+        seen += len(rows)
+        for k, v in losses.items():
+            sums[k] = sums.get(k, 0.0) + float(v.detach()) * len(rows)
+        bar.set_postfix(loss=f"{sums['loss'] / seen:.4f}")
+    bar.close()
+    return {k: v / seen for k, v in sums.items()}
+
+
+def _train_epochs(run: _Pretraining, epochs: int, progress: bool, log) -> list[dict]:
+    """Every epoch with its validation; -> the per-epoch history."""
+    history = []
+    for epoch in range(int(epochs)):
+        t_epoch = time.perf_counter()
+        train_metrics = _train_epoch(run, f"epoch {epoch + 1}/{epochs}", progress)
+        val_metrics = _evaluate(run.net, run.heads, run.val_data, run.far)
+        seconds = time.perf_counter() - t_epoch
+        history.append({"epoch": epoch + 1, "seconds": round(seconds, 2),
+                        "train": _round(train_metrics), "val": _round(val_metrics)})
+        log(f"epoch {epoch + 1}/{epochs} ({seconds:.1f} s)  train: {_fmt(train_metrics)}")
+        log(f"epoch {epoch + 1}/{epochs}  val: {_fmt(val_metrics)}")
+    return history
+
+
+def _pretrain_frames(benchmark, houses: int, frames: int, seed: int, progress: bool, camera,
+                     near_prob: float) -> FrameSet:
+    """`frames` frames spread evenly over the first `houses` train houses."""
+    seeds = train_seeds(houses)
+    data = collect_frames(benchmark, seeds=seeds, frames_per_house=math.ceil(int(frames) / len(seeds)),
+                          rng_seed=seed, progress=progress, camera=camera, near_prob=near_prob)
+    return data.subset(slice(0, int(frames))) if len(data) > int(frames) else data
+
+
+def _check_pretrain_options(houses, frames, epochs, batch, lr) -> None:
+    for name, value, low in (("houses", houses, 1), ("frames", frames, 2), ("epochs", epochs, 1),
+                             ("batch", batch, 1)):
+        if int(value) < low:
+            raise RimbenchError(f"{name}={value}: must be >= {low}")
+    if not lr > 0:
+        raise RimbenchError(f"lr={lr}: must be > 0")
+
+
 def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 100,
                            frames: int = 40000, epochs: int = 12, batch: int = 64,
                            lr: float = 1e-3, seed: int = 0, progress: bool = True,
@@ -503,116 +617,58 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
     """Train the small-CNN encoder on `frames` frames of the first `houses` train houses
     (or on a given FrameSet `data`), save it to `out_path` (heads dropped) and return the path.
 
+    Heads: RGB features -> per-category presence (BCE) and area (smooth L1 on sqrt(area),
+    which spreads the many small objects); depth features -> a 30 x 40 depth map (L1 on
+    depth / far clip) and presence (BCE); both towers' features -> near (BCE). AdamW,
+    warm-up then cosine learning rate, grad-norm clip 5, random horizontal flips; at the end
+    BatchNorm's running statistics are recomputed on up to 2,048 train frames under the
+    final weights. About 10% of the frames are held out for validation. Deterministic given
+    the seed (on one machine and torch version).
+
     camera: CameraSpec overrides for the rendered frames (the encoder's input stays
     config.input_size). config: a SmallCNNConfig (default: the standard one with the
     camera's depth range). log: a callable for the per-epoch lines (default tqdm.write).
     """
-    import torch
-    from tqdm import tqdm
-
-    from rimbench.policies.encoders import SmallCNN, SmallCNNConfig, SmallCNNEncoder
-
-    for name, value, low in (("houses", houses, 1), ("frames", frames, 2), ("epochs", epochs, 1),
-                             ("batch", batch, 1)):
-        if int(value) < low:
-            raise RimbenchError(f"{name}={value}: must be >= {low}")
-    if not lr > 0:
-        raise RimbenchError(f"lr={lr}: must be > 0")
+    _check_pretrain_options(houses, frames, epochs, batch, lr)
     check_writable(out_path, kind="file", what="encoder file")
     log = log or tqdm.write
     t0 = time.perf_counter()
     if data is None:
-        seeds = train_seeds(houses)
-        data = collect_frames(benchmark, seeds=seeds,
-                              frames_per_house=math.ceil(int(frames) / len(seeds)),
-                              rng_seed=seed, progress=progress, camera=camera,
-                              near_prob=near_prob)
-        if len(data) > int(frames):
-            data = data.subset(slice(0, int(frames)))
+        data = _pretrain_frames(benchmark, houses, frames, seed, progress, camera, near_prob)
     if len(data) < 2:
         raise RimbenchError(f"pretraining needs at least 2 frames, got {len(data)}")
     collect_s = time.perf_counter() - t0
     config = config or SmallCNNConfig(depth_range=tuple(data.depth_range))
-    far = float(config.depth_range[1])
-    C = len(data.categories)
-
-    torch.manual_seed(int(seed))
-    net = SmallCNN(config)
-    heads = _make_heads(config, C, near=near_head)
-    params = list(net.parameters()) + list(heads.parameters())
-    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
-    train_idx, val_idx, how = _split(data, seed)
-    train_data, val_data = _Batches(net, data, train_idx), _Batches(net, data, val_idx)
-    steps_per_epoch = math.ceil(len(train_data) / int(batch))
-    total = steps_per_epoch * int(epochs)
-    warmup = min(200, total // 10)
-
-    def lr_at(step: int) -> float:
-        if step < warmup:
-            return lr * (step + 1) / warmup
-        progress_ = (step - warmup) / max(1, total - warmup)
-        return lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress_)))
-
-    g = torch.Generator().manual_seed(int(seed))
-    probe_rows = torch.randperm(len(train_data), generator=g)[:512].sort().values.numpy()
-    probe = train_data.take(probe_rows)   # train frames to measure the loss before/after
+    run = _start_pretraining(config, data, seed, lr, weight_decay, batch, epochs, near_head)
+    net, heads, far = run.net, run.heads, run.far
+    # train frames to measure the loss before and after
+    probe = run.train_data.take(
+        torch.randperm(len(run.train_data), generator=run.generator)[:512].sort().values.numpy())
     initial = _evaluate(net, heads, probe, far)
-    log(f"pretrain: {len(train_data)} train / {len(val_data)} val frames ({how}), "
-        f"{steps_per_epoch} steps per epoch; initial train loss {initial['loss']:.4f}")
+    log(f"pretrain: {len(run.train_data)} train / {len(run.val_data)} val frames ({run.val_split}), "
+        f"{run.steps_per_epoch} steps per epoch; initial train loss {initial['loss']:.4f}")
 
-    history = []
-    step = 0
     t_train = time.perf_counter()
-    for epoch in range(int(epochs)):
-        t_epoch = time.perf_counter()
-        net.train(), heads.train()
-        order = torch.randperm(len(train_data), generator=g).numpy()
-        sums: dict[str, float] = {}
-        seen = 0
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{epochs}", unit="step",
-                   disable=not progress, dynamic_ncols=True, leave=False)
-        for b in bar:
-            rows = order[b * int(batch):(b + 1) * int(batch)]
-            flip = torch.rand(len(rows), generator=g) < 0.5
-            rgb, depth, targets = train_data.get(rows, flip=flip)
-            for group in optimizer.param_groups:
-                group["lr"] = lr_at(step)
-            losses = _losses(net, heads, rgb, depth, targets)["losses"]
-            optimizer.zero_grad(set_to_none=True)
-            losses["loss"].backward()
-            torch.nn.utils.clip_grad_norm_(params, 5.0)
-            optimizer.step()
-            step += 1
-            seen += len(rows)
-            for k, v in losses.items():
-                sums[k] = sums.get(k, 0.0) + float(v.detach()) * len(rows)
-            bar.set_postfix(loss=f"{sums['loss'] / seen:.4f}")
-        bar.close()
-        train_metrics = {k: v / seen for k, v in sums.items()}
-        val_metrics = _evaluate(net, heads, val_data, far)
-        seconds = time.perf_counter() - t_epoch
-        history.append({"epoch": epoch + 1, "seconds": round(seconds, 2),
-                        "train": _round(train_metrics), "val": _round(val_metrics)})
-        log(f"epoch {epoch + 1}/{epochs} ({seconds:.1f} s)  train: {_fmt(train_metrics)}")
-        log(f"epoch {epoch + 1}/{epochs}  val: {_fmt(val_metrics)}")
-    recalibrated = _recalibrate_batchnorm(net, train_data)
+    history = _train_epochs(run, epochs, progress, log)
+    recalibrated = _recalibrate_batchnorm(net, run.train_data)
     train_s = time.perf_counter() - t_train
     final = _evaluate(net, heads, probe, far)
-    final_val = _round(_evaluate(net, heads, val_data, far)) if recalibrated else history[-1]["val"]
+    final_val = _round(_evaluate(net, heads, run.val_data, far)) if recalibrated else history[-1]["val"]
     if recalibrated:
         log(f"final (BatchNorm statistics recomputed on {recalibrated} train frames)  val: "
             f"{_fmt(final_val)}")
 
-    import rimbench
-
+    command = (f"pretrain_small_encoder({str(out_path)!r}, benchmark={data.benchmark!r}, "
+               f"houses={houses}, frames={frames}, epochs={epochs}, batch={batch}, lr={lr}, "
+               f"seed={seed}, near_prob={near_prob}, near_head={near_head})")
     record = {
         "tool": "rimbench.training.pretrain.pretrain_small_encoder",
-        "command": None,
+        "command": command,
         "benchmark": data.benchmark, "camera": data.camera,
         "image": list(data.rgb.shape[1:3]),
         "houses": sorted(int(h) for h in np.unique(data.house)),
-        "frames": len(data), "train_frames": len(train_data), "val_frames": len(val_data),
-        "val_split": how, "epochs": int(epochs), "batch": int(batch), "lr": float(lr),
+        "frames": len(data), "train_frames": len(run.train_data), "val_frames": len(run.val_data),
+        "val_split": run.val_split, "epochs": int(epochs), "batch": int(batch), "lr": float(lr),
         "weight_decay": float(weight_decay), "seed": int(seed),
         "collect": dict(data.info),
         "initial_train_loss": round(initial["loss"], 5),
@@ -622,11 +678,6 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
         "git_revision": source_revision(), "rimbench_version": rimbench.__version__,
         "torch_version": torch.__version__,
     }
-    if record["command"] is None:
-        record["command"] = (f"pretrain_small_encoder({str(out_path)!r}, benchmark="
-                             f"{data.benchmark!r}, houses={houses}, frames={frames}, "
-                             f"epochs={epochs}, batch={batch}, lr={lr}, seed={seed}, near_prob={near_prob}, "
-                             f"near_head={near_head})")
     record.update(provenance or {})
     encoder = SmallCNNEncoder(config, state_dict=net.state_dict(), provenance=record)
     path = encoder.save(out_path)
