@@ -36,9 +36,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from safetensors import safe_open
+from safetensors.torch import save as st_save
+from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
+from rimbench.resources import source_revision
+from rimbench.training.demos import DemoSet
 
 
 @dataclass(frozen=True)
@@ -322,8 +327,6 @@ def _schedule(warmup: int, total: int):
 
 
 def _save_trainer_state(path: Path, optimizer, scheduler, epoch: int, best: float, extra: dict) -> None:
-    from safetensors.torch import save as st_save
-
     state = optimizer.state_dict()
     tensors, meta_state = {}, {}
     for pid, s in state["state"].items():
@@ -339,8 +342,6 @@ def _save_trainer_state(path: Path, optimizer, scheduler, epoch: int, best: floa
 
 
 def _load_trainer_state(path: Path, optimizer, scheduler) -> dict:
-    from safetensors import safe_open
-
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = json.loads(f.metadata()["rimbench_trainer"])
@@ -376,7 +377,7 @@ class _Logs:
         if not self.new:   # resuming a run logged by an older version: keep its columns
             with open(self.csv_path, newline="") as f:
                 self.fields = tuple(next(csv.reader(f), None) or self.FIELDS)
-        try:
+        try:   # lazy and optional: tensorboard is slow to import and may be missing
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(out / "tb"))
         except Exception:   # noqa: BLE001 - tensorboard missing: CSV only
@@ -434,21 +435,92 @@ def _with_defaults(fields: dict, cls) -> dict:
     return {**fields, **{k: list(v) if isinstance(v, tuple) else v for k, v in missing.items()}}
 
 
+def _train_config(config: str | TrainConfig, overrides: dict) -> TrainConfig:
+    """A config by name or as given, with `overrides` of its fields."""
+    if isinstance(config, TrainConfig):
+        return dataclasses.replace(config, **overrides) if overrides else config
+    return get_train_config(config, **overrides)
+
+
+def _run_info(policy: str, tcfg: TrainConfig, mcfg, demos: DemoSet, coefficient: float,
+              command: str | None) -> dict:
+    """What train.json records of a run."""
+    return {"policy": policy, "train_config": tcfg.to_dict(), "model_config": mcfg.to_dict(),
+            "demos": str(demos.root), "demo_stats": demos.manifest.get("stats") or demos.stats(),
+            "demo_config": demos.manifest["config"], "inflection_coefficient": coefficient,
+            "command": command or "", "git_revision": source_revision()}
+
+
+def _check_resume(out: Path, info: dict, resume: bool, config_types: dict) -> None:
+    """Refuse to resume a run of another policy or config, or to start over a finished one;
+    a resumed run keeps its first command. config_types: the dataclass of each config key."""
+    info_path = out / "train.json"
+    if resume and info_path.exists():
+        old = json.loads(info_path.read_text())
+        # a run from before a field existed has that field at its default (new options start off)
+        for key, cls in config_types.items():
+            old[key] = _with_defaults(old.get(key) or {}, cls)
+        for key in ("policy", "train_config", "model_config"):
+            if old.get(key) != info[key]:
+                raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
+        info["command"] = old.get("command") or info["command"]
+    elif not resume and (out / "last.safetensors").exists():
+        raise RimbenchError(f"{out} already holds a training run; pass --resume to continue it "
+                            f"or pick another --out")
+
+
+def _optimiser(model, tcfg: TrainConfig, train_seqs: list[Sequence]):
+    """AdamW and its schedule (linear warm-up, linear decay to 0 over every epoch's
+    windows); -> (optimizer, scheduler, total optimiser steps)."""
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, betas=tuple(tcfg.betas),
+                                  weight_decay=tcfg.weight_decay)
+    per_epoch = sum(len(windows(g, tcfg.window))
+                    for g in length_batches(train_seqs, tcfg.batch, np.random.default_rng(0)))
+    total_steps = max(1, per_epoch * tcfg.epochs)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _schedule(min(tcfg.warmup, total_steps // 2),
+                                                                       total_steps))
+    return optimizer, scheduler, total_steps
+
+
+def _train_epoch(model, train_seqs: list[Sequence], tcfg: TrainConfig, epoch: int, optimizer,
+                 scheduler, bar) -> dict[str, float]:
+    """One epoch of optimiser steps; -> its step-weighted means (`_means`)."""
+    # every epoch's randomness (batches, dropout, visual-prediction targets) comes from
+    # (seed, epoch), so a resumed run continues exactly as an uninterrupted one
+    rng = np.random.default_rng([tcfg.seed, epoch])
+    torch.manual_seed(tcfg.seed * 1000 + epoch)
+    gen = torch.Generator().manual_seed(tcfg.seed * 1000 + epoch + 1)
+    swap_rng = np.random.default_rng([tcfg.seed, epoch, 23]) if tcfg.goal_swap > 0 else None
+    epoch_sums: dict[str, float] = {}
+    for group in length_batches(train_seqs, tcfg.batch, rng):
+        sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen,
+                         goal_swap=tcfg.goal_swap, swap_rng=swap_rng)
+        for k, v in sums.items():
+            epoch_sums[k] = epoch_sums.get(k, 0.0) + v
+        bar.update(len(windows(group, tcfg.window)))
+        bar.set_postfix(loss=f"{sums['total'] / max(1, sums['n']):.3f}")
+    return _means(epoch_sums)
+
+
+def _epoch_summary(epoch: int, train_means: dict, val_means: dict) -> str:
+    line = f"epoch {epoch}: train loss {train_means['total']:.4f} acc {train_means['accuracy']:.3f}"
+    if val_means:
+        line += (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}"
+                 f" stop recall {val_means['stop_recall']:.2f}"
+                 f" false stops/episode {val_means['false_stops']:.2f}"
+                 f" stops under a swapped goal {val_means['swap_stops']:.2f}")
+    return line
+
+
 def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", model_overrides: dict | None = None,
           resume: bool = False, command: str | None = None, progress: bool = True, threads: int | None = None,
           **train_overrides) -> Path:
     """Train `policy` (rim, gru, episodic) on a DemoSet (or its folder); -> best checkpoint path."""
-    from tqdm import tqdm
-
     from rimbench.policies.models import ModelConfig, get_config, load_checkpoint, make_model, model_kinds, save_checkpoint
-    from rimbench.resources import source_revision
-    from rimbench.training.demos import DemoSet
 
     if policy not in model_kinds():
         raise RimbenchError(f"unknown model {policy!r}; expected one of {', '.join(model_kinds())}")
-    tcfg = config if isinstance(config, TrainConfig) else get_train_config(config, **train_overrides)
-    if isinstance(config, TrainConfig) and train_overrides:
-        tcfg = dataclasses.replace(tcfg, **train_overrides)
+    tcfg = _train_config(config, train_overrides)
     # One thread by default: these small matrices gain little from more, and a 2-core machine
     # that also runs workers loses a lot to oversubscribed threads (20x measured here).
     torch.set_num_threads(int(threads or 1))
@@ -463,37 +535,16 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
                       **(model_overrides or {}))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    info = {"policy": policy, "train_config": tcfg.to_dict(), "model_config": mcfg.to_dict(),
-            "demos": str(demos.root), "demo_stats": demos.manifest.get("stats") or demos.stats(),
-            "demo_config": demos.manifest["config"], "inflection_coefficient": coefficient,
-            "command": command or "", "git_revision": source_revision()}
-    info_path = out / "train.json"
-    if resume and info_path.exists():
-        old = json.loads(info_path.read_text())
-        # a run from before a field existed has that field at its default (new options start off)
-        for key, cls in (("train_config", TrainConfig), ("model_config", ModelConfig)):
-            old[key] = _with_defaults(old.get(key) or {}, cls)
-        for key in ("policy", "train_config", "model_config"):
-            if old.get(key) != info[key]:
-                raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
-        info["command"] = old.get("command") or info["command"]
-    elif not resume and (out / "last.safetensors").exists():
-        raise RimbenchError(f"{out} already holds a training run; pass --resume to continue it "
-                            f"or pick another --out")
-    atomic_write_text(info_path, json.dumps(info, indent=1))
+    info = _run_info(policy, tcfg, mcfg, demos, coefficient, command)
+    _check_resume(out, info, resume, {"train_config": TrainConfig, "model_config": ModelConfig})
+    atomic_write_text(out / "train.json", json.dumps(info, indent=1))
 
     seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim",
                               blind=tcfg.blind)
     train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
     torch.manual_seed(tcfg.seed)
     model = make_model(policy, mcfg)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, betas=tuple(tcfg.betas),
-                                  weight_decay=tcfg.weight_decay)
-    per_epoch = sum(len(windows(g, tcfg.window))
-                    for g in length_batches(train_seqs, tcfg.batch, np.random.default_rng(0)))
-    total_steps = max(1, per_epoch * tcfg.epochs)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, _schedule(min(tcfg.warmup, total_steps // 2),
-                                                                       total_steps))
+    optimizer, scheduler, total_steps = _optimiser(model, tcfg, train_seqs)
     start_epoch, best = 0, math.inf
     if resume and (out / "trainer.safetensors").exists():
         load_checkpoint(out / "last.safetensors", expected_kind=policy, expected_config=mcfg, into=model)
@@ -509,22 +560,8 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
                disable=not progress)
     try:
         for epoch in range(start_epoch, tcfg.epochs):
-            # every epoch's randomness (batches, dropout, visual-prediction targets) comes from
-            # (seed, epoch), so a resumed run continues exactly as an uninterrupted one
-            rng = np.random.default_rng([tcfg.seed, epoch])
-            torch.manual_seed(tcfg.seed * 1000 + epoch)
-            gen = torch.Generator().manual_seed(tcfg.seed * 1000 + epoch + 1)
-            swap_rng = np.random.default_rng([tcfg.seed, epoch, 23]) if tcfg.goal_swap > 0 else None
-            epoch_sums: dict[str, float] = {}
-            for group in length_batches(train_seqs, tcfg.batch, rng):
-                sums = run_batch(model, group, tcfg.window, optimizer, scheduler, tcfg.clip, gen,
-                                 goal_swap=tcfg.goal_swap, swap_rng=swap_rng)
-                for k, v in sums.items():
-                    epoch_sums[k] = epoch_sums.get(k, 0.0) + v
-                bar.update(len(windows(group, tcfg.window)))
-                bar.set_postfix(loss=f"{sums['total'] / max(1, sums['n']):.3f}")
+            train_means = _train_epoch(model, train_seqs, tcfg, epoch, optimizer, scheduler, bar)
             lr = optimizer.param_groups[0]["lr"]
-            train_means = _means(epoch_sums)
             logs.write(epoch, scheduler.last_epoch, "train", train_means, lr, time.time() - t0)
             if val_seqs:
                 val_means = evaluate_loss(model, val_seqs, tcfg)
@@ -538,11 +575,7 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
                 save_checkpoint(out / "best.safetensors", model, mcfg, ep_extra)
             save_checkpoint(out / "last.safetensors", model, mcfg, ep_extra)
             _save_trainer_state(out / "trainer.safetensors", optimizer, scheduler, epoch, best, {})
-            tqdm.write(f"epoch {epoch}: train loss {train_means['total']:.4f} acc {train_means['accuracy']:.3f}"
-                       + (f" | val loss {val_means['total']:.4f} acc {val_means['accuracy']:.3f}"
-                          f" stop recall {val_means['stop_recall']:.2f}"
-                          f" false stops/episode {val_means['false_stops']:.2f}"
-                          f" stops under a swapped goal {val_means['swap_stops']:.2f}" if val_means else ""))
+            tqdm.write(_epoch_summary(epoch, train_means, val_means))
     finally:
         bar.close()
         logs.close()
