@@ -37,14 +37,30 @@ import dataclasses
 import io
 import json
 import math
+import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
+from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
+from rimbench.policies.base import PolicyContext
+from rimbench.policies.encoders import load_encoder
+from rimbench.policies.fbe import FBEPolicy
 from rimbench.resources import source_revision
+from rimbench.robots.embodiment import get_embodiment
+from rimbench.scenes.house import load_house, scene_id_for_seed
+from rimbench.scenes.splits import split_seeds
+from rimbench.sim.render import Renderer
+from rimbench.sim.world import World
+from rimbench.tasks.benchmark import get_benchmark
+from rimbench.tasks.env import ObjectNavEnv
+from rimbench.tasks.episodes import generate_episode_set
+from rimbench.training.experts import make_expert, run_expert_episode
+from rimbench.training.targets import egocentric_map, semantic_targets
 
 FORMAT = "rimbench-demos-1"
 MANIFEST = "manifest.json"
@@ -83,21 +99,115 @@ class _HouseJob:
     shard: str
 
 
+class _StepRecorder:
+    """run_expert_episode's on_step: keeps each step's frames and builds its targets, the
+    egocentric map from FBE's depth mapping of the episode so far and the semantic ones."""
+
+    def __init__(self, mapper: FBEPolicy, config: DemoConfig, num_categories: int):
+        self.mapper, self.config, self.num_categories = mapper, config, num_categories
+        self.start()
+
+    def start(self) -> None:
+        """A new episode."""
+        self.rgbs, self.depths = [], []
+        self.steps: list[tuple] = []     # (gps, compass, tilt, map, presence, area)
+
+    def record(self, obs, obs_info, action, info) -> None:
+        mapper, cfg = self.mapper, self.config
+        if not self.steps:                     # the episode's first observation
+            mapper.reset(0, int(obs["objectgoal"][0]))
+        slot = mapper.slots[0]
+        gps = obs["gps"].astype(np.float64)
+        theta = float(obs["compass"][0])
+        slot.tilt_deg = float(obs_info["tilt_deg"])
+        mapper.integrate(slot, obs["depth"], None, gps, theta)
+        ego = egocentric_map(slot.obstacle, slot.explored, mapper.res, mapper.half, gps, theta,
+                             cfg.map_cells, cfg.map_cell_m)
+        presence, area = semantic_targets(obs["semantic"], self.num_categories)
+        self.rgbs.append(obs["rgb"])
+        self.depths.append(obs["depth"])
+        self.steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
+
+
+SHARD_COLUMNS = ("action", "label", "gps", "compass", "tilt", "collided", "position", "yaw",
+                 "rgb", "depth", "map", "presence", "area")
+
+
+class _ShardColumns:
+    """A house's steps, episode after episode, as the shard's columns (module docstring)."""
+
+    def __init__(self):
+        self.columns: dict[str, list] = {k: [] for k in SHARD_COLUMNS}
+        self.offsets = [0]
+
+    def add(self, demo: dict, recorder: _StepRecorder, encoder) -> None:
+        """One episode: run_expert_episode's lists, the recorded steps, their features."""
+        columns = self.columns
+        rgb_feat, depth_feat = encoder.encode(np.stack(recorder.rgbs),
+                                              np.stack(recorder.depths).astype(np.float32))
+        columns["action"] += demo["actions"]
+        columns["label"] += demo["labels"]
+        columns["collided"] += demo["collided"]
+        columns["position"] += [np.asarray(p, np.float32) for p in demo["positions"]]
+        columns["yaw"] += demo["yaws"]
+        for gps, compass, tilt, ego, presence, area in recorder.steps:
+            columns["gps"].append(gps)
+            columns["compass"].append(compass)
+            columns["tilt"].append(tilt)
+            columns["map"].append(np.packbits(ego.ravel()))
+            columns["presence"].append(np.packbits(presence))
+            columns["area"].append(area)
+        columns["rgb"].append(rgb_feat.astype(np.float16))
+        columns["depth"].append(depth_feat.astype(np.float16))
+        self.offsets.append(self.offsets[-1] + len(recorder.steps))
+
+    def arrays(self, records: list[dict], encoder, map_cells: int, num_categories: int) -> dict:
+        """The shard's arrays (empty ones of the right shape for a house without episodes)."""
+        columns = self.columns
+        return {
+            "action": np.asarray(columns["action"], np.int8),
+            "label": np.asarray(columns["label"], np.int8),
+            "gps": np.asarray(columns["gps"], np.float32).reshape(-1, 2),
+            "compass": np.asarray(columns["compass"], np.float32),
+            "tilt": np.asarray(columns["tilt"], np.float32),
+            "collided": np.asarray(columns["collided"], bool),
+            "position": np.asarray(columns["position"], np.float32).reshape(-1, 2),
+            "yaw": np.asarray(columns["yaw"], np.float32),
+            "rgb": (np.concatenate(columns["rgb"]) if columns["rgb"]
+                    else np.zeros((0, encoder.rgb_dim), np.float16)),
+            "depth": (np.concatenate(columns["depth"]) if columns["depth"]
+                      else np.zeros((0, encoder.depth_dim), np.float16)),
+            "map": (np.stack(columns["map"]) if columns["map"]
+                    else np.zeros((0, 2 * map_cells ** 2 // 8), np.uint8)),
+            "presence": (np.stack(columns["presence"]) if columns["presence"]
+                         else np.zeros((0, 3), np.uint8)),
+            "area": np.asarray(columns["area"], np.float16).reshape(-1, num_categories),
+            "offsets": np.asarray(self.offsets, np.int64),
+            "episodes_json": np.frombuffer(json.dumps(records).encode(), np.uint8),
+        }
+
+
+def _episode_record(demo: dict, categories, driven: bool) -> dict:
+    """The shard's record of one episode (its `episodes_json` entry)."""
+    return {"episode_id": demo["episode_id"], "scene_id": demo["scene_id"],
+            "object_category": demo["object_category"],
+            "objectgoal": categories.index(demo["object_category"]),
+            "success": demo["success"], "spl": demo["spl"],
+            "geodesic_distance": demo["geodesic_distance"], "steps": demo["steps"],
+            "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"],
+            **({"driven": True, "false_stops": demo["false_stops"]} if driven else {})}
+
+
+def _write_npz(path, arrays: dict) -> None:
+    """A compressed .npz written atomically (a shard is whole or absent)."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def _collect_house(job: _HouseJob) -> dict:
     """Run the expert through `count` new episodes of one house; write the shard. (A worker.)"""
-    import torch
-
-    torch.set_num_threads(1)
-    from rimbench.policies.base import PolicyContext
-    from rimbench.policies.encoders import load_encoder
-    from rimbench.policies.fbe import FBEPolicy
-    from rimbench.scenes.house import scene_id_for_seed
-    from rimbench.tasks.benchmark import get_benchmark
-    from rimbench.tasks.env import ObjectNavEnv
-    from rimbench.tasks.episodes import generate_episode_set
-    from rimbench.training.experts import make_expert, run_expert_episode
-    from rimbench.training.targets import egocentric_map, semantic_targets
-
+    torch.set_num_threads(1)   # workers run side by side
     cfg = job.config
     bench = get_benchmark(cfg.benchmark)
     encoder = load_encoder(cfg.encoder)
@@ -106,86 +216,27 @@ def _collect_house(job: _HouseJob) -> dict:
     env = ObjectNavEnv(bench, split=cfg.split, episodes=episode_set, semantic=True, expert=True)
     context = PolicyContext.from_benchmark(bench)
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
-    mapper = FBEPolicy(context)
+    recorder = _StepRecorder(FBEPolicy(context), cfg, len(bench.categories))
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal,
                          inside_steps=cfg.inside_steps)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
     driver = _Learner(cfg.learner, context) if cfg.learner else None
-    num_categories = len(bench.categories)
-    columns: dict[str, list] = {k: [] for k in ("action", "label", "gps", "compass", "tilt", "collided",
-                                                "position", "yaw", "rgb", "depth", "map", "presence",
-                                                "area")}
-    records, offsets = [], [0]
+    shard, records = _ShardColumns(), []
     for index in range(len(episode_set.episodes)):
-        rgbs, depths, steps = [], [], []
-
-        def record(obs, obs_info, action, info):
-            if not steps:                     # the episode's first observation
-                mapper.reset(0, int(obs["objectgoal"][0]))
-            slot = mapper.slots[0]
-            gps = obs["gps"].astype(np.float64)
-            theta = float(obs["compass"][0])
-            slot.tilt_deg = float(obs_info["tilt_deg"])
-            mapper.integrate(slot, obs["depth"], None, gps, theta)
-            ego = egocentric_map(slot.obstacle, slot.explored, mapper.res, mapper.half, gps, theta,
-                                 cfg.map_cells, cfg.map_cell_m)
-            presence, area = semantic_targets(obs["semantic"], num_categories)
-            rgbs.append(obs["rgb"])
-            depths.append(obs["depth"])
-            steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
-
+        recorder.start()
         if driver is not None:
             driver.reset()
-        demo = run_expert_episode(env, expert, index, on_step=record, perturb=cfg.perturb, rng=rng,
-                                  driver=driver, expert_share=cfg.expert_share)
-        records.append({"episode_id": demo["episode_id"], "scene_id": demo["scene_id"],
-                        "object_category": demo["object_category"],
-                        "objectgoal": bench.categories.index(demo["object_category"]),
-                        "success": demo["success"], "spl": demo["spl"],
-                        "geodesic_distance": demo["geodesic_distance"], "steps": demo["steps"],
-                        "switch_reason": demo["switch_reason"], "switch_step": demo["switch_step"],
-                        **({"driven": True, "false_stops": demo["false_stops"]} if driver else {})})
-        rgb_feat, depth_feat = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
-        columns["action"] += demo["actions"]
-        columns["label"] += demo["labels"]
-        columns["collided"] += demo["collided"]
-        columns["position"] += [np.asarray(p, np.float32) for p in demo["positions"]]
-        columns["yaw"] += demo["yaws"]
-        for g, c, t, ego, pres, ar in steps:
-            columns["gps"].append(g)
-            columns["compass"].append(c)
-            columns["tilt"].append(t)
-            columns["map"].append(np.packbits(ego.ravel()))
-            columns["presence"].append(np.packbits(pres))
-            columns["area"].append(ar)
-        columns["rgb"].append(rgb_feat.astype(np.float16))
-        columns["depth"].append(depth_feat.astype(np.float16))
-        offsets.append(offsets[-1] + len(steps))
+        demo = run_expert_episode(env, expert, index, on_step=recorder.record, perturb=cfg.perturb,
+                                  rng=rng, driver=driver, expert_share=cfg.expert_share)
+        records.append(_episode_record(demo, bench.categories, driven=driver is not None))
+        shard.add(demo, recorder, encoder)
     env.close()
-    arrays = {
-        "action": np.asarray(columns["action"], np.int8),
-        "label": np.asarray(columns["label"], np.int8),
-        "gps": np.asarray(columns["gps"], np.float32).reshape(-1, 2),
-        "compass": np.asarray(columns["compass"], np.float32),
-        "tilt": np.asarray(columns["tilt"], np.float32),
-        "collided": np.asarray(columns["collided"], bool),
-        "position": np.asarray(columns["position"], np.float32).reshape(-1, 2),
-        "yaw": np.asarray(columns["yaw"], np.float32),
-        "rgb": np.concatenate(columns["rgb"]) if columns["rgb"] else np.zeros((0, encoder.rgb_dim), np.float16),
-        "depth": np.concatenate(columns["depth"]) if columns["depth"] else np.zeros((0, encoder.depth_dim), np.float16),
-        "map": np.stack(columns["map"]) if columns["map"] else np.zeros((0, 2 * cfg.map_cells ** 2 // 8), np.uint8),
-        "presence": np.stack(columns["presence"]) if columns["presence"] else np.zeros((0, 3), np.uint8),
-        "area": np.asarray(columns["area"], np.float16).reshape(-1, num_categories),
-        "offsets": np.asarray(offsets, np.int64),
-        "episodes_json": np.frombuffer(json.dumps(records).encode(), np.uint8),
-    }
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(job.shard, buf.getvalue())
+    _write_npz(job.shard, shard.arrays(records, encoder, cfg.map_cells, len(bench.categories)))
     # the house's content hash: which house the demos were collected in (episode sets record
     # theirs the same way)
-    return {"seed": job.seed, "requested": job.count, "episodes": len(records), "steps": int(offsets[-1]),
-            "success": sum(r["success"] for r in records), "shard": Path(job.shard).name,
+    return {"seed": job.seed, "requested": job.count, "episodes": len(records),
+            "steps": int(shard.offsets[-1]), "success": sum(r["success"] for r in records),
+            "shard": Path(job.shard).name,
             "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}
 
 
@@ -227,6 +278,68 @@ def _read_manifest(out: Path) -> dict | None:
         raise RimbenchError(f"{path}: not a rimbench demo manifest (delete the folder or pick another --out)") from None
 
 
+def _check_collect_options(episodes: int, per_house: int, workers: int, perturb: float,
+                           expert_share: float, learner, skip_houses: int) -> None:
+    if episodes < 1 or per_house < 1 or workers < 1:
+        raise RimbenchError(f"demos: episodes={episodes}, per_house={per_house} and workers={workers} "
+                            f"must be >= 1")
+    if not 0.0 <= perturb < 1.0:
+        raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
+    if not 0.0 <= expert_share <= 1.0:
+        raise RimbenchError(f"demos: expert_share={expert_share} must be in [0, 1]")
+    if learner and perturb > 0:
+        raise RimbenchError("demos: a learner-driven (DAgger) collection takes no --perturb")
+    if skip_houses < 0:
+        raise RimbenchError(f"demos: skip_houses={skip_houses} must be >= 0")
+
+
+def _done_shards(out: Path, manifest: dict | None, config: DemoConfig) -> dict[int, dict]:
+    """The shards (by house seed) an earlier run of this configuration finished in `out`;
+    refuses a folder of another configuration."""
+    if manifest is not None:
+        # keys added later (perturb, face_goal, inside_steps) read as their defaults in older manifests
+        old = {**dataclasses.asdict(DemoConfig()), **manifest["config"]}
+        if old != dataclasses.asdict(config):
+            diff = [k for k, v in dataclasses.asdict(config).items() if old.get(k) != v]
+            raise RimbenchError(f"{out}: holds demos with another {', '.join(diff)}; pick another --out")
+    return {s["seed"]: s for s in (manifest or {}).get("shards", [])
+            if (out / "shards" / s["shard"]).is_file()}
+
+
+def _house_jobs(out: Path, config: DemoConfig, seeds: list[int], episodes: int,
+                done: dict[int, dict]) -> list[_HouseJob]:
+    """The houses still to collect, `per_house` episodes each (the last one the remainder);
+    drops from `done` the shards of a house whose count changed."""
+    per_house = config.per_house
+    jobs = []
+    for k, house_seed in enumerate(seeds[:math.ceil(episodes / per_house)]):
+        count = min(per_house, episodes - k * per_house)
+        # a house may hold fewer episodes than asked (few distinct goals): done is done
+        if house_seed in done and done[house_seed].get("requested", done[house_seed]["episodes"]) == count:
+            continue
+        done.pop(house_seed, None)
+        jobs.append(_HouseJob(config, house_seed, count, str(out / "shards" / f"house_{house_seed}.npz")))
+    return jobs
+
+
+def _collection_manifest(config: DemoConfig, command: str | None, previous: dict,
+                         done: dict[int, dict]) -> dict:
+    manifest = {"format": FORMAT, "config": dataclasses.asdict(config),
+                "command": command or previous.get("command", ""),
+                "git_revision": source_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
+    if "refeatured_from" in previous:
+        # a refeatured folder grown by a collection: its first shards still came from there
+        manifest["refeatured_from"] = previous["refeatured_from"]
+    return manifest
+
+
+def _record_shard(out: Path, manifest: dict, summary: dict) -> None:
+    """Add a finished house's shard to the manifest and write it (atomically)."""
+    manifest["shards"] = sorted([s for s in manifest["shards"] if s["seed"] != summary["seed"]]
+                                + [summary], key=lambda s: s["seed"])
+    atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
+
+
 def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train", episodes: int = 100,
                   expert: str = "explore", workers: int = 1, per_house: int = 10,
                   encoder: str = "small-cnn", seed: int = 0, perturb: float = 0.0,
@@ -239,24 +352,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     (experts.run_expert_episode's driver), with `expert_share` of the free steps run by the
     expert. `skip_houses` starts at the split's house of that number, so a round can use
     houses no earlier demos saw."""
-    from tqdm import tqdm
-
-    from rimbench.policies.encoders import load_encoder
-    from rimbench.scenes.splits import split_seeds
-    from rimbench.tasks.benchmark import get_benchmark
-    from rimbench.training.experts import make_expert
-
-    if episodes < 1 or per_house < 1 or workers < 1:
-        raise RimbenchError(f"demos: episodes={episodes}, per_house={per_house} and workers={workers} "
-                            f"must be >= 1")
-    if not 0.0 <= perturb < 1.0:
-        raise RimbenchError(f"demos: perturb={perturb} must be in [0, 1)")
-    if not 0.0 <= expert_share <= 1.0:
-        raise RimbenchError(f"demos: expert_share={expert_share} must be in [0, 1]")
-    if learner and perturb > 0:
-        raise RimbenchError("demos: a learner-driven (DAgger) collection takes no --perturb")
-    if skip_houses < 0:
-        raise RimbenchError(f"demos: skip_houses={skip_houses} must be >= 0")
+    _check_collect_options(episodes, per_house, workers, perturb, expert_share, learner, skip_houses)
     learner_sha256 = ""
     if learner:
         from rimbench.io import file_sha256
@@ -272,49 +368,24 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     if houses > len(seeds):
         raise RimbenchError(f"demos: {episodes} episodes at {per_house} per house need {houses} houses; "
                             f"split '{split}' has {len(seeds)} (raise --per-house)")
-    enc = load_encoder(encoder)
     config = DemoConfig(benchmark=benchmark, split=split, expert=expert, per_house=per_house,
-                        encoder=encoder, encoder_fingerprint=enc.fingerprint, seed=seed, perturb=perturb,
-                        face_goal=bool(face_goal), inside_steps=int(inside_steps),
-                        learner=str(learner or ""), learner_sha256=learner_sha256,
+                        encoder=encoder, encoder_fingerprint=load_encoder(encoder).fingerprint,
+                        seed=seed, perturb=perturb, face_goal=bool(face_goal),
+                        inside_steps=int(inside_steps), learner=str(learner or ""),
+                        learner_sha256=learner_sha256,
                         expert_share=float(expert_share) if learner else 1.0,
                         skip_houses=int(skip_houses))
     out = Path(out)
-    manifest = _read_manifest(out)
-    # keys added later (perturb, face_goal, inside_steps) read as their defaults in older manifests
-    old = {**dataclasses.asdict(DemoConfig()), **manifest["config"]} if manifest is not None else None
-    if old is not None and old != dataclasses.asdict(config):
-        diff = [k for k, v in dataclasses.asdict(config).items() if old.get(k) != v]
-        raise RimbenchError(f"{out}: holds demos with another {', '.join(diff)}; pick another --out")
-    done = {s["seed"]: s for s in (manifest or {}).get("shards", [])
-            if (out / "shards" / s["shard"]).is_file()}
-    jobs = []
-    for k, house_seed in enumerate(seeds[:houses]):
-        count = min(per_house, episodes - k * per_house)
-        # a house may hold fewer episodes than asked (few distinct goals): done is done
-        if house_seed in done and done[house_seed].get("requested", done[house_seed]["episodes"]) == count:
-            continue
-        done.pop(house_seed, None)
-        jobs.append(_HouseJob(config, house_seed, count, str(out / "shards" / f"house_{house_seed}.npz")))
+    previous = _read_manifest(out)
+    done = _done_shards(out, previous, config)
+    jobs = _house_jobs(out, config, seeds, episodes, done)
     (out / "shards").mkdir(parents=True, exist_ok=True)
-    previous = manifest or {}
-    manifest = {"format": FORMAT, "config": dataclasses.asdict(config),
-                "command": command or previous.get("command", ""),
-                "git_revision": source_revision(), "shards": sorted(done.values(), key=lambda s: s["seed"])}
-    if "refeatured_from" in previous:
-        # a refeatured folder grown by a collection: its first shards still came from there
-        manifest["refeatured_from"] = previous["refeatured_from"]
-
-    def record(summary: dict) -> None:
-        manifest["shards"] = sorted([s for s in manifest["shards"] if s["seed"] != summary["seed"]]
-                                    + [summary], key=lambda s: s["seed"])
-        atomic_write_text(out / MANIFEST, json.dumps(manifest, indent=1))
-
+    manifest = _collection_manifest(config, command, previous or {}, done)
     bar = tqdm(total=episodes, initial=sum(s["episodes"] for s in done.values()),
                desc=f"demos {expert} {benchmark}/{split}", unit="episode", disable=not progress)
     try:
         for summary in _run_house_jobs(_collect_house, jobs, workers):
-            record(summary)
+            _record_shard(out, manifest, summary)
             bar.update(summary["episodes"])
     finally:
         bar.close()
@@ -327,8 +398,6 @@ def _run_house_jobs(worker, jobs: list, workers: int):
         for job in jobs:
             yield worker(job)
         return
-    import multiprocessing as mp
-
     # spawn: workers start clean (no GL context or torch threads inherited)
     with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
         yield from pool.imap_unordered(worker, jobs)
@@ -360,17 +429,7 @@ REFEATURE_CHUNK = 256   # frames rendered before one encoder call (bounds memory
 def _refeature_house(job: _RefeatureJob) -> int:
     """Re-render every step of one shard at its recorded pose and camera tilt, encode the
     frames with `job.encoder` and write the shard with only `rgb` / `depth` replaced. (A worker.)"""
-    import torch
-
-    torch.set_num_threads(1)
-    import rimbench  # noqa: F401  (GL backend before mujoco)
-    from rimbench.policies.encoders import load_encoder
-    from rimbench.robots.embodiment import get_embodiment
-    from rimbench.scenes.house import load_house
-    from rimbench.sim.render import Renderer
-    from rimbench.sim.world import World
-    from rimbench.tasks.benchmark import get_benchmark
-
+    torch.set_num_threads(1)   # workers run side by side
     bench = get_benchmark(job.benchmark)
     spec = bench.camera()
     encoder = load_encoder(job.encoder)
@@ -401,9 +460,7 @@ def _refeature_house(job: _RefeatureJob) -> int:
     finally:
         renderer.close()
     data["rgb"], data["depth"] = rgb_out, depth_out
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **data)
-    atomic_write_bytes(job.shard, buf.getvalue())
+    _write_npz(job.shard, data)
     return job.seed
 
 
@@ -417,10 +474,6 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     Resumable per shard like `collect_demos`; `out` must not hold demos of another source or
     encoder.
     """
-    from tqdm import tqdm
-
-    from rimbench.policies.encoders import load_encoder
-
     source, out = Path(source), Path(out)
     if workers < 1:
         raise RimbenchError(f"demos refeature: workers={workers} must be >= 1")

@@ -72,6 +72,8 @@ from scipy import ndimage
 from rimbench.errors import RimbenchError
 from rimbench.policies.base import PolicyContext
 from rimbench.policies.fbe import FBEPolicy, SlotMap
+from rimbench.scenes.navigability import segment_is_navigable
+from rimbench.scenes.priors import PRIORS
 from rimbench.tasks.actions import Action
 
 MAX_ROOM_WEIGHT = 2            # rimbench.scenes.priors weights: 0 never, 1 sometimes, 2 typical
@@ -127,8 +129,6 @@ class Expert(abc.ABC):
 
     @staticmethod
     def _stays_inside(env) -> bool:
-        from rimbench.scenes.navigability import segment_is_navigable
-
         x, y, yaw = env.pose
         ahead = np.array([x, y]) + env.benchmark.forward_step * np.array([math.cos(yaw), math.sin(yaw)])
         return (segment_is_navigable(env.nav, np.array([x, y]), ahead)
@@ -201,8 +201,6 @@ def goal_in_view(obs: dict, goal: int | None = None, fraction: float = 0.005,
 def goal_room_weights(category: str, room_types) -> list[float]:
     """The placement prior weight (0..2) of `category` in each room type; 1 where unknown
     (a category or room type rimbench.scenes.priors does not know, e.g. an imported scene)."""
-    from rimbench.scenes.priors import PRIORS
-
     entry = PRIORS.get(category)
     out = []
     for room_type in room_types:
@@ -444,8 +442,6 @@ class ExploreExpert(Expert):
         return self.follow(env, obs)
 
     def _forward_ok(self, env) -> bool:
-        from rimbench.scenes.navigability import segment_is_navigable
-
         x, y, yaw = env.pose
         target = (x + self.forward_step * math.cos(yaw), y + self.forward_step * math.sin(yaw))
         return bool(segment_is_navigable(env.nav, (x, y), target))
