@@ -9,52 +9,12 @@ policy, may read the env's privileged state (``env.house``, ``env.nav``, ``env.g
 
 - ``Expert``: ``reset(env, obs)`` after every ``env.reset``, ``act(env, obs) -> int`` (an
   rimbench.tasks.actions id) for the observation ``obs`` the env just returned.
-- ``ShortestExpert`` ("shortest"): the env's shortest-path follower (``obs["expert_action"]``,
-  A* in the action space to the nearest view point), ending with ``stop`` at the goal. The
-  demos of the oracle: short, but they never explore.
+- ``ShortestExpert`` ("shortest"): the env's shortest-path follower, ending with ``stop`` at
+  the goal: short demos that never explore.
 - ``ExploreExpert`` ("explore"): a human-like demonstrator (the RIM paper trains on human
-  demos because they explore). It drives rimbench.policies.fbe's frontier exploration (the
-  mapping, planning and steering of ``FBEPolicy``, subclassed as ``RoomPriorFBE``) with:
-    * a 360 deg look-around at the start (FBE's initial spin);
-    * a room prior on frontiers: a frontier's score is its path length plus
-      ``room_penalty * (2 - w)`` m, w the weight of the room the frontier opens onto (the
-      room of the unknown space just beyond it, from the house's room polygons: privileged,
-      but what a person sees through a doorway). A room's weight is the placement prior
-      (rimbench.scenes.priors: 0 never, 1 sometimes, 2 typical) of the goal category for its
-      type once the room is recognised (``recognise_area`` of it mapped, or the robot in it:
-      a person knows toilets are in bathrooms once they see a bathroom), ``unknown_weight``
-      before; corridors count at least ``unknown_weight`` (they lead elsewhere); a room it
-      has looked around in counts ``visited_discount`` lower;
-    * a look-around (a 360 deg spin) on entering a room it has not been in (at least
-      ``room_margin`` inside the room's polygon; corridors excepted);
-    * as soon as the goal category is in view (>= ``goal_fraction`` of the image's pixels
-      of that category in the semantic observation, closer than ``goal_max_depth``), or
-      FBE would stop (a goal glimpsed nearby, or nothing left to explore), or the step budget
-      (``budget_fraction`` of max_steps, or fewer steps left than the follower needs) runs
-      out, it hands over to the shortest-path follower for good, which walks to the nearest
-      view point of the goal category and stops: every demo succeeds unless the follower
-      itself cannot reach the goal.
-  With ``face_goal`` (either expert; `demos collect` turns it on) the stop comes after
-  turns to the nearest goal object, until it is in view (``Expert.face_or_stop``); with
-  ``inside_steps`` N it first walks up to N forward steps on while they stay in the success
-  region, so the stop is not on the region's edge.
-  Collisions: before a forward move it checks the step on the navmesh (``env.nav``); a
-  step that would be blocked is not taken, FBE is shown the same frame again as if the
-  move had been blocked (it marks the obstacle and re-plans), and if it still wants to go
-  forward it turns instead. Deterministic given the seed (FBE's random turns are seeded
-  from the expert's seed and the episode id); the env's depth noise follows the env's own
-  seed (``run_expert_episode(..., seed=)``).
-- ``make_expert(name, seed=0, **options)``: "shortest" or "explore".
-- ``run_expert_episode(env, expert, episode_index, on_step=None, seed=None, perturb=0, rng=None)``: one
-  episode. Observations are not kept: ``on_step(obs, obs_info, action, info)`` is called
-  after every step with the observation the action was chosen from and the info that came
-  with it, the action and the info the env returned after it, so a caller (the demo
-  recorder) encodes frames and builds targets as they come. The dict holds per step lists
-  (``actions`` executed and ``labels`` the expert's choices, which differ only on the steps
-  ``perturb`` replaced, ``positions`` (x, y) and ``yaws`` of ``env.pose`` when the action was chosen,
-  ``collided`` (a forward that left the pose unchanged), ``modes`` (what the expert was
-  doing), ``act_seconds``) and the episode's outcome (``success``, ``spl``, ``soft_spl``,
-  ``path_length``, ``distance_to_goal``, ``steps``, the final ``info``).
+  demos because they explore): frontier exploration with look-arounds and a room prior,
+  then the follower once the goal is in view.
+- ``run_expert_episode``: one episode, each step handed to ``on_step`` as it comes.
 """
 
 from __future__ import annotations
@@ -301,7 +261,32 @@ class RoomPriorFBE(FBEPolicy):
 # -- the exploring demonstrator -------------------------------------------------------------------
 class ExploreExpert(Expert):
     """Explores like a person (look around, frontiers in likely rooms first), then walks the
-    shortest path to the goal once it is in view (module docstring)."""
+    shortest path to the goal once it is in view.
+
+    It drives rimbench.policies.fbe's frontier exploration (``RoomPriorFBE``) with:
+
+    * a 360 deg look-around at the start (FBE's initial spin);
+    * a room prior on frontiers: a frontier's score is its path length plus
+      ``room_penalty * (2 - w)`` m, w the weight of the room the frontier opens onto (from
+      the house's room polygons: privileged, but what a person sees through a doorway). A
+      room's weight is the placement prior (rimbench.scenes.priors: 0 never, 1 sometimes,
+      2 typical) of the goal category for its type once the room is recognised
+      (``recognise_area`` of it mapped, or the robot in it), ``unknown_weight`` before;
+      corridors count at least ``unknown_weight`` (they lead elsewhere); a room it has
+      looked around in counts ``visited_discount`` lower;
+    * a look-around on entering a room it has not been in (at least ``room_margin`` inside
+      its polygon; corridors excepted);
+    * as soon as the goal category is in view (>= ``goal_fraction`` of the image closer than
+      ``goal_max_depth``), or FBE would stop, or the step budget (``budget_fraction`` of
+      max_steps, or fewer steps left than the follower needs) runs out, it hands over to the
+      shortest-path follower for good: every demo succeeds unless the follower itself
+      cannot reach the goal.
+
+    A forward move the navmesh says is blocked is not taken: FBE is shown the same frame
+    again as if the move had been blocked, and if it still wants to go forward it turns
+    instead. Deterministic given the seed (FBE's random turns are seeded from it and the
+    episode id).
+    """
 
     name = "explore"
 
@@ -524,6 +509,38 @@ def make_expert(name: str, seed: int = 0, **options) -> Expert:
 PERTURBATIONS = (int(Action.MOVE_FORWARD), int(Action.TURN_LEFT), int(Action.TURN_RIGHT))
 
 
+def _free(expert: Expert) -> bool:
+    """Whether another action may replace the expert's: not in a look-around, while it walks
+    into the success region or turns to face the goal."""
+    return expert.mode not in ("look", "face", "inside")
+
+
+def _driven_action(expert: Expert, driver, obs: dict, label: int, rng, expert_share: float,
+                   out: dict) -> int:
+    """DAgger: the learner's action on a free step (the expert's with probability
+    expert_share), except a stop the expert would not make (counted in out["false_stops"])."""
+    action = label
+    wanted = int(driver.act(obs))
+    if _free(expert) and rng.random() >= expert_share:
+        if wanted == Action.STOP and label != Action.STOP:
+            out["false_stops"] += 1
+        else:
+            action = wanted
+    driver.executed(action)
+    if action != label:
+        expert.executed(action)
+    return action
+
+
+def _perturbed_action(expert: Expert, label: int, rng, perturb: float) -> int:
+    """DART: with probability perturb on a free step, another move or turn than the label."""
+    if label != Action.STOP and _free(expert) and rng.random() < perturb:
+        action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
+        expert.executed(action)
+        return action
+    return label
+
+
 def run_expert_episode(env, expert: Expert, episode_index: int,
                        on_step: Callable[[dict, dict, int, dict], None] | None = None,
                        seed: int | None = None, perturb: float = 0.0,
@@ -540,8 +557,13 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
     walks into the success region or turns to face the goal, never instead of stop), drawn
     from `rng`. ``labels`` keeps the
     expert's own choices, the training targets: a policy then also learns how the expert
-    recovers from states off its path. Returns the per step lists and the outcome (module
-    docstring).
+    recovers from states off its path.
+
+    Returns per step lists (``actions`` executed, ``labels`` the expert's choices,
+    ``positions`` (x, y) and ``yaws`` of ``env.pose`` when the action was chosen,
+    ``collided`` (a forward that left the pose unchanged), ``modes`` (what the expert was
+    doing), ``act_seconds``) and the episode's outcome (``success``, ``spl``, ``soft_spl``,
+    ``path_length``, ``distance_to_goal``, ``steps``, the final ``info``).
 
     driver (DAgger, Ross et al. 2011): a learner with ``act(obs) -> int`` and
     ``executed(action)``, shown every observation. Outside the expert's look-arounds, facing
@@ -568,20 +590,10 @@ def run_expert_episode(env, expert: Expert, episode_index: int,
         t0 = time.perf_counter()
         label = action = int(expert.act(env, obs))
         out["act_seconds"].append(time.perf_counter() - t0)
-        free = expert.mode not in ("look", "face", "inside")
         if driver is not None:
-            wanted = int(driver.act(obs))
-            if free and rng.random() >= expert_share:
-                if wanted == Action.STOP and label != Action.STOP:
-                    out["false_stops"] += 1
-                else:
-                    action = wanted
-            driver.executed(action)
-            if action != label:
-                expert.executed(action)
-        elif (perturb > 0 and action != Action.STOP and free and rng.random() < perturb):
-            action = int(rng.choice([a for a in PERTURBATIONS if a != label]))
-            expert.executed(action)
+            action = _driven_action(expert, driver, obs, label, rng, expert_share, out)
+        elif perturb > 0:
+            action = _perturbed_action(expert, label, rng, perturb)
         out["labels"].append(label)
         obs_info = info
         next_obs, _, terminated, truncated, info = env.step(action)
