@@ -646,16 +646,16 @@ def _target_quads(kind, variant, group, info: "_Info", x, y, yaw, cfg: "Placemen
 
 
 class _Placer:
+    """Places one object at a time: poses (against a wall, in a corner, free-standing, on top
+    of a support), the checks a candidate must pass, and the commit into its room."""
+
     def __init__(self, plan: FloorPlan, seed: int, cfg: PlacementConfig):
         self.plan = plan
         self.cfg = cfg
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SALT]))
         self.objs: list[_Obj] = []
-        self.gcount = 0
         self._slot_key = None
         self._slots = None
-        zones = plan.door_clearance_zones()
-        self.rooms = [_room_state(plan, r, zones, cfg) for r in plan.rooms]
 
     # -- assets and poses ------------------------------------------------------------------
     def new_seed(self) -> int:
@@ -834,7 +834,7 @@ class _Placer:
                 return True
         return False
 
-    def _targets(self, rs: _RoomState, o: _Obj) -> np.ndarray:
+    def targets(self, rs: _RoomState, o: _Obj) -> np.ndarray:
         quads = _target_quads(o.kind, o.variant, o.group, o.info, o.x, o.y, o.yaw, self.cfg)
         return np.unique(np.concatenate([_cells_in(q, rs, self.cfg.cell) for q in quads]))
 
@@ -882,7 +882,7 @@ class _Placer:
                 return False
             if cand.front is not None and _sat(cand.front, o.quad):
                 return False
-        cand.targets = self._targets(rs, cand)
+        cand.targets = self.targets(rs, cand)
         if not self._reach_ok(rs, cand):
             cand.targets = None
             return False
@@ -1060,201 +1060,9 @@ class _Placer:
             return self.commit(rs, cand)
         return None
 
-    # -- groups ----------------------------------------------------------------------------
-    def group_bedside(self, rs: _RoomState, n_stands: int) -> bool:
-        first = int(self.rng.integers(num_variants("bed")))
-        order = [first] + [v for v in (1, 0, 2) if v != first]
-        for bv in order:
-            if self._bedside(rs, bv, n_stands, tries=self.cfg.max_tries if bv == first else self.cfg.max_tries // 2):
-                return True
-        return False
 
-    def _bedside(self, rs: _RoomState, bv: int, n_stands: int, tries: int) -> bool:
-        bseed = self.new_seed()
-        binfo = asset_summary("bed", bv, bseed)
-        nseed = self.new_seed()
-        ninfo = asset_summary("chest_of_drawers", 2, nseed)
-        nw = float(ninfo.hi[1] - ninfo.lo[1])
-        self.gcount += 1
-        gk = self.gcount
-        rid = rs.room.room_id
-        bed = None
-        for k in range(tries):
-            extra = (nw + 0.05) * min(2, n_stands) if k < tries // 2 else 0.0
-            p = self.wall_pose(rs, binfo, extra=extra, kind="bed", gkey=gk)
-            if p is None:
-                p = self.wall_pose(rs, binfo, kind="bed", gkey=gk)
-                if p is None:
-                    return False
-            x, y, yaw = p[:3]
-            cand = self.make("bed", bv, bseed, rid, x, y, 0.0, yaw, "wall", "bedside" if n_stands else None, gk)
-            if self.floor_ok(rs, cand):
-                bed = self.commit(rs, cand)
-                break
-        if bed is None:
-            return False
-        sides = [1.0, -1.0]
-        if self.rng.random() < 0.5:
-            sides = sides[::-1]
-        placed = 0
-        for sgn in sides:
-            if placed >= n_stands:
-                break
-            lx = float(binfo.lo[0] - ninfo.lo[0])
-            ly = sgn * (float(binfo.hi[1] if sgn > 0 else -binfo.lo[1]) + 0.05 + (
-                float(-ninfo.lo[1]) if sgn > 0 else float(ninfo.hi[1])))
-            cs, sn = math.cos(yaw), math.sin(yaw)
-            wx, wy = bed.x + cs * lx - sn * ly, bed.y + sn * lx + cs * ly
-            cand = self.make("chest_of_drawers", 2, nseed, rid, wx, wy, 0.0, yaw, "wall", "bedside", gk)
-            if self.floor_ok(rs, cand):
-                self.commit(rs, cand)
-                placed += 1
-        return True
-
-    def _ray(self, rs: _RoomState, q: np.ndarray, n: np.ndarray) -> float:
-        best = math.inf
-        P = rs.poly
-        for i in range(len(P)):
-            a, b = P[i], P[(i + 1) % len(P)]
-            e = b - a
-            if abs(float(np.dot(e, n))) > 1e-9:
-                continue  # parallel to the ray
-            t = float(np.dot(a - q, n))
-            if t <= 1e-6:
-                continue
-            lat = np.array([-n[1], n[0]])
-            la, lb, lq = float(np.dot(a, lat)), float(np.dot(b, lat)), float(np.dot(q, lat))
-            if min(la, lb) - 1e-9 <= lq <= max(la, lb) + 1e-9:
-                best = min(best, t)
-        return best
-
-    def group_tv_lounge(self, rs: _RoomState, coffee: bool, armchair: bool) -> tuple[bool, bool, bool]:
-        """Sofa facing a tv. Returns (placed, coffee table placed, armchair placed)."""
-        first = int(self.rng.integers(num_variants("sofa")))
-        for sv in dict.fromkeys((first, 1)):
-            res = self._tv_lounge(rs, sv, coffee, armchair)
-            if res[0]:
-                return res
-        return res
-
-    def _tv_lounge(self, rs: _RoomState, sv: int, coffee: bool, armchair: bool):
-        cfg = self.cfg
-        rid = rs.room.room_id
-        sseed = self.new_seed()
-        sinfo = asset_summary("sofa", sv, sseed)
-        wall_tv = self.rng.random() < 0.5
-        tseed = self.new_seed()
-        if wall_tv:
-            tv_info = asset_summary("tv_monitor", 1, tseed)
-            stand = None
-        else:
-            stand = ("cabinet", 1) if self.rng.random() < 0.6 else ("chest_of_drawers", 0)
-            stand_seed = self.new_seed()
-            stand_info = asset_summary(stand[0], stand[1], stand_seed)
-            tv_info = asset_summary("tv_monitor", 0, tseed)
-            if stand_info.hi[1] - stand_info.lo[1] < tv_info.hi[1] - tv_info.lo[1] + 0.04:
-                stand = ("cabinet", 1)
-                stand_info = asset_summary(stand[0], stand[1], stand_seed)
-        unit_info = tv_info if wall_tv else stand_info
-        self.gcount += 1
-        gk = self.gcount
-        sdepth = float(sinfo.hi[0] - sinfo.lo[0])
-        for _ in range(cfg.max_tries):
-            p = self.wall_pose(rs, unit_info, segs=rs.wall_segs if wall_tv else rs.floor_segs,
-                               gap=0.0 if wall_tv else cfg.wall_gap, kind=None if wall_tv else stand[0], gkey=gk)
-            if p is None:
-                return (False, False, False)
-            ux, uy, uyaw, seg, u = p
-            n = seg.n
-            face_q = seg.p0 + seg.d * u
-            screen = (float(unit_info.hi[0] - unit_info.lo[0]) + (0.0 if wall_tv else cfg.wall_gap))
-            L = self._ray(rs, face_q + n * 1e-3, n)
-            if not math.isfinite(L):
-                continue
-            dsnap = L - cfg.wall_gap - sdepth - screen
-            if 2.0 <= dsnap <= 3.5:
-                D, s_anchor = dsnap, "wall"
-            elif dsnap > 3.5:
-                top = min(3.5, dsnap - cfg.middle_margin - cfg.wall_gap)
-                if top < 2.0:
-                    continue
-                D, s_anchor = float(self.rng.uniform(2.0, top)), "middle"
-            else:
-                continue
-            lat = float(self.rng.uniform(-0.15, 0.15))
-            syaw = uyaw + math.pi
-            # sofa origin: its front (hi x) at distance screen + D from the wall face
-            dist = screen + D + float(sinfo.hi[0])
-            sp = face_q + n * dist + seg.d * lat
-            sofa = self.make("sofa", sv, sseed, rid, float(sp[0]), float(sp[1]), 0.0, syaw, s_anchor, "tv_lounge", gk)
-            # the unit, centred on the sofa's axis
-            if wall_tv:
-                unit = None
-                ok_sofa = self.floor_ok(rs, sofa, cfg.middle_margin if s_anchor == "middle" else 0.0)
-                if not ok_sofa:
-                    continue
-                sofa = self.commit(rs, sofa)
-                tv = self.place_on_wall(rs, "tv_monitor", 1, seed=tseed, group="tv_lounge", gkey=gk,
-                                        seg_u=(seg, u + lat), tries=10)
-                if tv is None:
-                    tv = self.place_on_wall(rs, "tv_monitor", 1, seed=tseed, group="tv_lounge", gkey=gk,
-                                            seg_u=(seg, u), tries=10)
-                if tv is None:
-                    self._uncommit(rs, sofa)
-                    continue
-            else:
-                ucand = self.make(stand[0], stand[1], stand_seed, rid, ux, uy, 0.0, uyaw, "wall", "tv_lounge", gk)
-                if not self.floor_ok(rs, ucand):
-                    continue
-                unit = self.commit(rs, ucand)
-                if not self.floor_ok(rs, sofa, cfg.middle_margin if s_anchor == "middle" else 0.0):
-                    self._uncommit(rs, unit)
-                    continue
-                # the anchor goes first in placement order
-                self._uncommit(rs, unit)
-                sofa = self.commit(rs, sofa)
-                unit.targets = self._targets(rs, unit)
-                unit = self.commit(rs, unit)
-                tv = self.place_on_top(rs, "tv_monitor", 0, support_id=unit.id, seed=tseed, tries=20)
-                if tv is not None:
-                    tv.group, tv.gkey = "tv_lounge", gk
-            got_coffee = False
-            if coffee:
-                cseed = self.new_seed()
-                cinfo = asset_summary("table", 2, cseed)
-                dx = float(sinfo.hi[0]) + 0.4 + float(-cinfo.lo[0])
-                cs, sn = math.cos(syaw), math.sin(syaw)
-                cand = self.make("table", 2, cseed, rid, sofa.x + cs * dx, sofa.y + sn * dx, 0.0, syaw, "middle",
-                                 "tv_lounge", gk)
-                if self.floor_ok(rs, cand, cfg.member_margin):
-                    self.commit(rs, cand)
-                    got_coffee = True
-            got_arm = False
-            if armchair:
-                aseed = self.new_seed()
-                ainfo = asset_summary("seating", 0, aseed)
-                area_c = np.array([sofa.x, sofa.y]) + np.array([math.cos(syaw), math.sin(syaw)]) * (
-                    float(sinfo.hi[0]) + D / 2)
-                ar = float(np.hypot(*(ainfo.hi[:2] - ainfo.lo[:2]))) / 2
-                sides = [1.0, -1.0] if self.rng.random() < 0.5 else [-1.0, 1.0]
-                for sgn in sides:
-                    for fwd in (0.6, 0.9, 0.3, 1.2):
-                        ly = sgn * (float(sinfo.hi[1]) + 0.3 + ar)
-                        lx = float(sinfo.hi[0]) * 0.0 + fwd
-                        cs, sn = math.cos(syaw), math.sin(syaw)
-                        ax_, ay_ = sofa.x + cs * lx - sn * ly, sofa.y + sn * lx + cs * ly
-                        ayaw = math.atan2(area_c[1] - ay_, area_c[0] - ax_)
-                        cand = self.make("seating", 0, aseed, rid, ax_, ay_, 0.0, ayaw, "middle", "tv_lounge", gk)
-                        if self.floor_ok(rs, cand, cfg.member_margin):
-                            self.commit(rs, cand)
-                            got_arm = True
-                            break
-                    if got_arm:
-                        break
-            return (True, got_coffee, got_arm)
-        return (False, False, False)
-
-    def _uncommit(self, rs: _RoomState, o: _Obj) -> None:
+    def uncommit(self, rs: _RoomState, o: _Obj) -> None:
+        """Take back the last committed object (its floor cells too)."""
         assert self.objs[-1] is o and rs.objs[-1] is o
         self.objs.pop()
         rs.objs.pop()
@@ -1264,287 +1072,614 @@ class _Placer:
                 _fill(rs.occ, p.quad, rs.origin, self.cfg.cell)
         o.id = -1
 
-    def group_dining(self, rs: _RoomState, n_chairs: int) -> bool:
-        cfg = self.cfg
-        rid = rs.room.room_id
-        tv_ = int(_pick(self.rng, (0, 1)))
-        tseed = self.new_seed()
-        tinfo = asset_summary("table", tv_, tseed)
-        cv = int(_pick(self.rng, (0, 2)))
-        cseed = self.new_seed()  # identical chairs
-        cinfo = asset_summary("chair", cv, cseed)
-        cdepth = float(cinfo.hi[0] - cinfo.lo[0])
-        cwidth = float(cinfo.hi[1] - cinfo.lo[1])
-        self.gcount += 1
-        gk = self.gcount
-        table = None
-        for k in range(cfg.max_tries):
-            margin = cdepth + 0.05 + 0.35 if k < (2 * cfg.max_tries) // 3 else cfg.middle_margin
-            p = self.middle_pose(rs, tinfo, "axis", margin)
-            if p is None:
-                continue
-            x, y, yaw = p
-            cand = self.make("table", tv_, tseed, rid, x, y, 0.0, yaw, "middle", "dining", gk)
-            if self.floor_ok(rs, cand, margin):
-                table = self.commit(rs, cand)
-                break
-        if table is None:
-            return False
-        g = 0.05
-        slots = []  # (local x, local y, local yaw of the chair)
-        tlo, thi = tinfo.lo, tinfo.hi
-        if tv_ == 1:  # round
-            R = float(thi[0]) + g + float(cinfo.hi[0])
-            nmax = max(2, int((2 * math.pi * (float(thi[0]) + 0.1)) // (cwidth + 0.12)))
-            m = min(n_chairs, nmax, 6)
-            a0 = float(self.rng.uniform(0, 2 * math.pi)) if self.rng.random() < 0.3 else 0.0
-            for j in range(m):
-                a = a0 + 2 * math.pi * j / m
-                slots.append((R * math.cos(a), R * math.sin(a), a + math.pi))
-        else:
-            long_len = float(thi[1] - tlo[1])
-            k = max(1, int((long_len + 0.05) // (cwidth + 0.15)))
-            sp = long_len / k
-            side = []
-            for j in range(k):
-                yy = float(tlo[1]) + sp * (j + 0.5)
-                side.append((float(thi[0]) + g + float(cinfo.hi[0]), yy, math.pi))
-                side.append((float(tlo[0]) - g - float(cinfo.hi[0]), yy, 0.0))
-            ends = [(0.0, float(thi[1]) + g + float(cinfo.hi[0]), -math.pi / 2),
-                    (0.0, float(tlo[1]) - g - float(cinfo.hi[0]), math.pi / 2)]
-            # a centred pair on the long sides first, then the ends, then the rest
-            order = []
-            mid = [i for i in range(k)]
-            mid.sort(key=lambda j: abs(j - (k - 1) / 2))
-            order += [side[2 * mid[0]], side[2 * mid[0] + 1]]
-            order += ends
-            for j in mid[1:]:
-                order += [side[2 * j], side[2 * j + 1]]
-            slots = order[:n_chairs]
-        cs, sn = math.cos(table.yaw), math.sin(table.yaw)
-        for lx, ly, lyaw in slots:
-            wx, wy = table.x + cs * lx - sn * ly, table.y + sn * lx + cs * ly
-            cand = self.make("chair", cv, cseed, rid, wx, wy, 0.0, table.yaw + lyaw, "middle", "dining", gk)
-            if self.floor_ok(rs, cand, cfg.member_margin):
-                self.commit(rs, cand)
-        return True
 
-    def group_desk(self, rs: _RoomState, monitor: bool, lamp: bool) -> bool:
-        cfg = self.cfg
-        rid = rs.room.room_id
-        dseed = self.new_seed()
-        dinfo = asset_summary("table", 3, dseed)
-        cseed = self.new_seed()
-        cinfo = asset_summary("chair", 1, cseed)
-        self.gcount += 1
-        gk = self.gcount
-        for _ in range(cfg.max_tries):
-            p = self.wall_pose(rs, dinfo, kind="table", gkey=gk)
-            if p is None:
-                return False
-            x, y, yaw = p[:3]
-            cand = self.make("table", 3, dseed, rid, x, y, 0.0, yaw, "wall", "desk", gk)
-            # keep room for the chair in front
-            if self.floor_ok(rs, cand):
-                desk = self.commit(rs, cand)
-                break
-        else:
-            return False
-        for lat in (float(self.rng.uniform(-0.12, 0.12)), 0.0):
-            dx = float(dinfo.hi[0]) + 0.05 + float(cinfo.hi[0])
-            cs, sn = math.cos(yaw), math.sin(yaw)
-            wx, wy = desk.x + cs * dx - sn * lat, desk.y + sn * dx + cs * lat
-            cand = self.make("chair", 1, cseed, rid, wx, wy, 0.0, yaw + math.pi, "middle", "desk", gk)
-            if self.floor_ok(rs, cand, cfg.member_margin):
-                self.commit(rs, cand)
-                break
-        if monitor:
-            o = self.place_on_top(rs, "tv_monitor", 2, support_id=desk.id, tries=20)
-            if o is not None:
-                o.group, o.gkey = "desk", gk
-        if lamp:
-            self.place_on_top(rs, "table_lamp", int(self.rng.integers(2)), support_id=desk.id, tries=20)
-        return True
+def _distance_to_wall(poly: np.ndarray, q: np.ndarray, n: np.ndarray) -> float:
+    """Distance from q along the axis-aligned direction n to the room outline (inf if none)."""
+    best = math.inf
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        if abs(float(np.dot(b - a, n))) > 1e-9:
+            continue  # parallel to the ray
+        t = float(np.dot(a - q, n))
+        if t <= 1e-6:
+            continue
+        lat = np.array([-n[1], n[0]])
+        la, lb, lq = float(np.dot(a, lat)), float(np.dot(b, lat)), float(np.dot(q, lat))
+        if min(la, lb) - 1e-9 <= lq <= max(la, lb) + 1e-9:
+            best = min(best, t)
+    return best
 
-    # -- room programme ----------------------------------------------------------------------
+
+def _to_world(anchor: _Obj, yaw: float, local_x: float, local_y: float) -> tuple[float, float]:
+    """A point given in a frame at the anchor object's origin turned by yaw, in world x, y."""
+    cs, sn = math.cos(yaw), math.sin(yaw)
+    return anchor.x + cs * local_x - sn * local_y, anchor.y + sn * local_x + cs * local_y
+
+
+@dataclass
+class _Lounge:
+    """The assets of one tv lounge: a sofa facing a wall tv, or a tv on a stand."""
+    group_key: int
+    sofa_variant: int
+    sofa_seed: int
+    sofa_info: _Info
+    wall_tv: bool
+    tv_seed: int
+    tv_info: _Info
+    stand: tuple[str, int] | None = None    # (kind, variant) of the furniture under the tv
+    stand_seed: int | None = None
+    stand_info: _Info | None = None
+
+    @property
+    def unit_info(self) -> _Info:
+        """What stands against the wall the sofa faces."""
+        return self.tv_info if self.wall_tv else self.stand_info
+
+
+def _variant_choices(kind: str, room_type: str) -> tuple[int, ...]:
+    """The variants a single object of this kind is drawn from in this room type."""
+    by_room = _SINGLE_VARIANTS.get(kind, {})
+    return by_room.get(room_type, by_room.get("*", tuple(range(num_variants(kind)))))
+
+
+# ---------------------------------------------------------------------------------------------
+# room recipes: what goes into a room, as groups and single objects
+
+
+class _Furnisher:
+    """Furnishes every room of a plan with a `_Placer`, recipe by recipe.
+
+    All random draws come from the placer's one stream, in a fixed order: any change to the
+    order of draws (even one whose value goes unused) changes every house after it."""
+
+    def __init__(self, plan: FloorPlan, seed: int, cfg: PlacementConfig):
+        self.placer = _Placer(plan, seed, cfg)
+        self.cfg, self.rng = cfg, self.placer.rng
+        self.group_count = 0
+        zones = plan.door_clearance_zones()
+        self.rooms = [_room_state(plan, r, zones, cfg) for r in plan.rooms]
+
+    def new_group_key(self) -> int:
+        self.group_count += 1
+        return self.group_count
+
+    def run(self) -> tuple[PlacedObject, ...]:
+        for rs in self.rooms:   # rooms are independent; plan order
+            self.furnish(rs)
+        return tuple(PlacedObject(
+            instance_id=o.id, kind=o.kind, category=o.category, variant=o.variant, asset_seed=o.seed,
+            room_id=o.room, position=(_r(o.x), _r(o.y), _r(o.z)), yaw=_r(math.remainder(o.yaw, 2 * math.pi)),
+            support=o.support, group=o.group,
+            footprint=tuple((_r(p[0]), _r(p[1])) for p in o.quad)) for o in self.placer.objs)
+
+    # -- room recipe ------------------------------------------------------------------------
     def furnish(self, rs: _RoomState) -> None:
-        cfg, rng = self.cfg, self.rng
-        rt = rs.room.room_type
-        area = rs.room.area
-        dens = max(0.0, float(cfg.density))
-        weights = dict(kinds_for_room(rt))
-        ess = set()
-        for opts in _ESSENTIALS.get(rt, ()):
-            if len(opts) == 1:
-                ess.add(opts[0])
-            else:
-                first = opts[int(rng.integers(len(opts)))]
-                ess.add(first)
-                if rng.random() < 0.3 * dens:
-                    ess.add(opts[1] if first == opts[0] else opts[0])
-        counts: dict[str, int] = {}
-        for kind, w in weights.items():
-            p = PRIORS[kind]
-            r1, r2 = rng.random(), rng.random()
-            if p.category is None:
-                continue
-            if kind in ess:
-                n = max(1, p.min_count)
-            else:
-                prob = min(1.0, (0.7 if w == 2 else 0.22) * dens)
-                if r1 >= prob:
-                    continue
-                n = max(1, p.min_count if w == 2 else 1)
-            extra_p = min(1.0, 0.3 * dens * min(1.0, area / 16.0))
-            extra = sum(1 for _ in range(max(0, p.max_count - n)) if rng.random() < extra_p)
-            del r2
-            counts[kind] = n + extra
-        if rt == "bedroom" and "clothes" in counts:
+        room_type = rs.room.room_type
+        density = max(0.0, float(self.cfg.density))
+        kind_weights = dict(kinds_for_room(room_type))
+        essentials = self._essential_kinds(room_type, density)
+        counts = self._wish_counts(kind_weights, essentials, rs.room.area, density)
+        if room_type == "bedroom" and "clothes" in counts:
             counts["clothes"] = min(counts["clothes"], 2)
+        self._furnish_groups(rs, counts)
+        floor, walls, tops = self._single_wishes(counts, essentials, room_type, rs.room.area)
+        self._place_floor_wishes(rs, floor, essentials)
+        for wish in walls:
+            placed = self.placer.place_on_wall(rs, wish.kind, wish.variant)
+            if placed is None and wish.kind == "towel":
+                self.placer.place_on_top(rs, "towel", 2, support_kinds=_ON["towel"])
+        self._place_top_wishes(rs, tops)
+        self._place_clutter(rs, kind_weights, density)
 
-        # --- groups
+    def _essential_kinds(self, room_type: str, density: float) -> set[str]:
+        """One kind of each essential alternative of the room type (now and then both)."""
+        essentials = set()
+        for options in _ESSENTIALS.get(room_type, ()):
+            if len(options) == 1:
+                essentials.add(options[0])
+            else:
+                first = options[int(self.rng.integers(len(options)))]
+                essentials.add(first)
+                if self.rng.random() < 0.3 * density:
+                    essentials.add(options[1] if first == options[0] else options[0])
+        return essentials
+
+    def _wish_counts(self, kind_weights: dict[str, int], essentials: set[str], area: float,
+                     density: float) -> dict[str, int]:
+        """How many of each labelled kind the room wishes for (weight 2: typical, 1: sometimes)."""
+        rng = self.rng
+        counts: dict[str, int] = {}
+        for kind, weight in kind_weights.items():
+            kind_prior = PRIORS[kind]
+            # Two draws per kind, clutter kinds included; only the first decides. The second
+            # (retired) draw stays because it advances the stream: dropping it changes houses.
+            wish_draw, _retired_draw = rng.random(), rng.random()
+            if kind_prior.category is None:
+                continue
+            if kind in essentials:
+                n = max(1, kind_prior.min_count)
+            else:
+                chance = min(1.0, (0.7 if weight == 2 else 0.22) * density)
+                if wish_draw >= chance:
+                    continue
+                n = max(1, kind_prior.min_count if weight == 2 else 1)
+            extra_chance = min(1.0, 0.3 * density * min(1.0, area / 16.0))
+            extra = sum(1 for _ in range(max(0, kind_prior.max_count - n)) if rng.random() < extra_chance)
+            counts[kind] = n + extra
+        return counts
+
+    # -- groups -----------------------------------------------------------------------------
+    def _furnish_groups(self, rs: _RoomState, counts: dict[str, int]) -> None:
+        """Bed with nightstands, tv lounge, dining table or desk; what a group placed is taken
+        off the counts."""
+        rng, room_type = self.rng, rs.room.room_type
         if counts.get("bed"):
             # without the group: the same search with no nightstands (a bed that fits nowhere
             # is not tried again as a single object)
-            n_st = (2 if rng.random() < 0.6 else 1) if rng.random() < _group("bedside").probability else 0
-            self.group_bedside(rs, n_st)
+            n_stands = (2 if rng.random() < 0.6 else 1) if rng.random() < _group("bedside").probability else 0
+            self.group_bedside(rs, n_stands)
             counts["bed"] -= 1
         if counts.get("sofa"):
-            gw = dict(_group("tv_lounge").rooms).get(rt, 0)
-            if gw and rng.random() < (_group("tv_lounge").probability if gw == 2 else 0.4):
+            lounge_weight = dict(_group("tv_lounge").rooms).get(room_type, 0)
+            if lounge_weight and rng.random() < (_group("tv_lounge").probability if lounge_weight == 2 else 0.4):
                 coffee = bool(counts.get("table")) or rng.random() < 0.3
-                arm = bool(counts.get("seating")) and rng.random() < 0.7
-                ok, got_c, got_a = self.group_tv_lounge(rs, coffee, arm)
-                if ok:
+                armchair = bool(counts.get("seating")) and rng.random() < 0.7
+                placed, got_coffee, got_armchair = self.group_tv_lounge(rs, coffee, armchair)
+                if placed:
                     counts["sofa"] -= 1
                     counts["tv_monitor"] = 0
-                    if got_c and counts.get("table"):
+                    if got_coffee and counts.get("table"):
                         counts["table"] -= 1
-                    if got_a and counts.get("seating"):
+                    if got_armchair and counts.get("seating"):
                         counts["seating"] -= 1
         if counts.get("table"):
-            order = ("desk", "dining") if rt in ("office", "bedroom") else ("dining", "desk")
-            for gname in order:
-                if not counts.get("table"):
-                    break
-                gw = dict(_group(gname).rooms).get(rt, 0)
-                if not gw:
-                    continue
-                pr = _group(gname).probability if gw == 2 else 0.4
-                if rng.random() >= pr:
-                    continue
-                if gname == "dining":
-                    n_ch = int(rng.integers(2, 8))
-                    if self.group_dining(rs, n_ch):
-                        counts["table"] -= 1
-                        if rt == "dining_room":
-                            counts["chair"] = 0
-                else:
-                    r_mon = rng.random()
-                    mon = (bool(counts.get("tv_monitor")) and rt == "office") or r_mon < 0.3
-                    lamp = rng.random() < 0.3
-                    if self.group_desk(rs, mon, lamp):
-                        counts["table"] -= 1
-                        if counts.get("chair"):
-                            counts["chair"] -= 1
-                        if mon and counts.get("tv_monitor"):
-                            counts["tv_monitor"] -= 1
+            self._table_groups(rs, counts)
 
-        # --- wishes by stage
+    def _table_groups(self, rs: _RoomState, counts: dict[str, int]) -> None:
+        rng, room_type = self.rng, rs.room.room_type
+        order = ("desk", "dining") if room_type in ("office", "bedroom") else ("dining", "desk")
+        for group_name in order:
+            if not counts.get("table"):
+                break
+            group_weight = dict(_group(group_name).rooms).get(room_type, 0)
+            if not group_weight:
+                continue
+            chance = _group(group_name).probability if group_weight == 2 else 0.4
+            if rng.random() >= chance:
+                continue
+            if group_name == "dining":
+                n_chairs = int(rng.integers(2, 8))
+                if self.group_dining(rs, n_chairs):
+                    counts["table"] -= 1
+                    if room_type == "dining_room":
+                        counts["chair"] = 0
+            else:
+                monitor_draw = rng.random()   # drawn even when an office's monitor is certain
+                monitor = (bool(counts.get("tv_monitor")) and room_type == "office") or monitor_draw < 0.3
+                lamp = rng.random() < 0.3
+                if self.group_desk(rs, monitor, lamp):
+                    counts["table"] -= 1
+                    if counts.get("chair"):
+                        counts["chair"] -= 1
+                    if monitor and counts.get("tv_monitor"):
+                        counts["tv_monitor"] -= 1
+
+    def group_bedside(self, rs: _RoomState, n_stands: int) -> bool:
+        first = int(self.rng.integers(num_variants("bed")))
+        order = [first] + [v for v in (1, 0, 2) if v != first]
+        for bed_variant in order:
+            tries = self.cfg.max_tries if bed_variant == first else self.cfg.max_tries // 2
+            if self._bedside(rs, bed_variant, n_stands, tries):
+                return True
+        return False
+
+    def _bedside(self, rs: _RoomState, bed_variant: int, n_stands: int, tries: int) -> bool:
+        placer = self.placer
+        bed_seed = placer.new_seed()
+        bed_info = asset_summary("bed", bed_variant, bed_seed)
+        stand_seed = placer.new_seed()
+        stand_info = asset_summary("chest_of_drawers", 2, stand_seed)
+        stand_width = float(stand_info.hi[1] - stand_info.lo[1])
+        group_key = self.new_group_key()
+        room_id = rs.room.room_id
+        bed = None
+        for k in range(tries):
+            extra = (stand_width + 0.05) * min(2, n_stands) if k < tries // 2 else 0.0
+            pose = placer.wall_pose(rs, bed_info, extra=extra, kind="bed", gkey=group_key)
+            if pose is None:
+                pose = placer.wall_pose(rs, bed_info, kind="bed", gkey=group_key)
+                if pose is None:
+                    return False
+            x, y, yaw = pose[:3]
+            cand = placer.make("bed", bed_variant, bed_seed, room_id, x, y, 0.0, yaw, "wall",
+                               "bedside" if n_stands else None, group_key)
+            if placer.floor_ok(rs, cand):
+                bed = placer.commit(rs, cand)
+                break
+        if bed is None:
+            return False
+        sides = [1.0, -1.0]
+        if self.rng.random() < 0.5:
+            sides = sides[::-1]
+        placed = 0
+        for sign in sides:
+            if placed >= n_stands:
+                break
+            local_x = float(bed_info.lo[0] - stand_info.lo[0])
+            local_y = sign * (float(bed_info.hi[1] if sign > 0 else -bed_info.lo[1]) + 0.05 + (
+                float(-stand_info.lo[1]) if sign > 0 else float(stand_info.hi[1])))
+            x, y = _to_world(bed, yaw, local_x, local_y)
+            cand = placer.make("chest_of_drawers", 2, stand_seed, room_id, x, y, 0.0, yaw, "wall", "bedside",
+                               group_key)
+            if placer.floor_ok(rs, cand):
+                placer.commit(rs, cand)
+                placed += 1
+        return True
+
+    def group_tv_lounge(self, rs: _RoomState, coffee: bool, armchair: bool) -> tuple[bool, bool, bool]:
+        """Sofa facing a tv. Returns (placed, coffee table placed, armchair placed)."""
+        first = int(self.rng.integers(num_variants("sofa")))
+        for sofa_variant in dict.fromkeys((first, 1)):
+            result = self._tv_lounge(rs, sofa_variant, coffee, armchair)
+            if result[0]:
+                return result
+        return result
+
+    def _lounge_assets(self, sofa_variant: int) -> _Lounge:
+        placer = self.placer
+        sofa_seed = placer.new_seed()
+        sofa_info = asset_summary("sofa", sofa_variant, sofa_seed)
+        wall_tv = self.rng.random() < 0.5
+        tv_seed = placer.new_seed()
+        if wall_tv:
+            return _Lounge(0, sofa_variant, sofa_seed, sofa_info, True, tv_seed,
+                           asset_summary("tv_monitor", 1, tv_seed))
+        stand = ("cabinet", 1) if self.rng.random() < 0.6 else ("chest_of_drawers", 0)
+        stand_seed = placer.new_seed()
+        stand_info = asset_summary(stand[0], stand[1], stand_seed)
+        tv_info = asset_summary("tv_monitor", 0, tv_seed)
+        if stand_info.hi[1] - stand_info.lo[1] < tv_info.hi[1] - tv_info.lo[1] + 0.04:
+            stand = ("cabinet", 1)   # the chest is too narrow for the screen
+            stand_info = asset_summary(stand[0], stand[1], stand_seed)
+        return _Lounge(0, sofa_variant, sofa_seed, sofa_info, False, tv_seed, tv_info, stand, stand_seed,
+                       stand_info)
+
+    def _tv_lounge(self, rs: _RoomState, sofa_variant: int, coffee: bool, armchair: bool):
+        cfg, placer = self.cfg, self.placer
+        lounge = self._lounge_assets(sofa_variant)
+        lounge.group_key = self.new_group_key()
+        for _ in range(cfg.max_tries):
+            unit_pose = placer.wall_pose(
+                rs, lounge.unit_info, segs=rs.wall_segs if lounge.wall_tv else rs.floor_segs,
+                gap=0.0 if lounge.wall_tv else cfg.wall_gap,
+                kind=None if lounge.wall_tv else lounge.stand[0], gkey=lounge.group_key)
+            if unit_pose is None:
+                return (False, False, False)
+            sofa_pose = self._lounge_sofa(rs, lounge, unit_pose)
+            if sofa_pose is None:
+                continue
+            sofa, tv_distance, lateral = sofa_pose
+            if lounge.wall_tv:
+                sofa = self._commit_sofa_and_wall_tv(rs, lounge, sofa, unit_pose, lateral)
+            else:
+                sofa = self._commit_sofa_and_tv_stand(rs, lounge, sofa, unit_pose)
+            if sofa is None:
+                continue
+            got_coffee = coffee and self._lounge_coffee_table(rs, lounge, sofa)
+            got_armchair = armchair and self._lounge_armchair(rs, lounge, sofa, tv_distance)
+            return (True, got_coffee, got_armchair)
+        return (False, False, False)
+
+    def _lounge_sofa(self, rs: _RoomState, lounge: _Lounge, unit_pose):
+        """The sofa candidate facing the tv unit at 2-3.5 m: snapped to the opposite wall when
+        that wall is at such a distance, free-standing when it is farther; None when closer.
+        Returns (sofa, tv to sofa distance, sideways shift off the unit's axis)."""
+        cfg = self.cfg
+        _, _, unit_yaw, seg, u = unit_pose
+        normal = seg.n
+        face_point = seg.p0 + seg.d * u
+        unit_depth = float(lounge.unit_info.hi[0] - lounge.unit_info.lo[0]) + (0.0 if lounge.wall_tv
+                                                                                else cfg.wall_gap)
+        to_wall = _distance_to_wall(rs.poly, face_point + normal * 1e-3, normal)
+        if not math.isfinite(to_wall):
+            return None
+        sofa_depth = float(lounge.sofa_info.hi[0] - lounge.sofa_info.lo[0])
+        snapped = to_wall - cfg.wall_gap - sofa_depth - unit_depth
+        if 2.0 <= snapped <= 3.5:
+            tv_distance, sofa_anchor = snapped, "wall"
+        elif snapped > 3.5:
+            farthest = min(3.5, snapped - cfg.middle_margin - cfg.wall_gap)
+            if farthest < 2.0:
+                return None
+            tv_distance, sofa_anchor = float(self.rng.uniform(2.0, farthest)), "middle"
+        else:
+            return None
+        lateral = float(self.rng.uniform(-0.15, 0.15))
+        # sofa origin: its front (hi x) at distance unit depth + tv distance from the wall face
+        along_normal = unit_depth + tv_distance + float(lounge.sofa_info.hi[0])
+        origin = face_point + normal * along_normal + seg.d * lateral
+        sofa = self.placer.make("sofa", lounge.sofa_variant, lounge.sofa_seed, rs.room.room_id,
+                                float(origin[0]), float(origin[1]), 0.0, unit_yaw + math.pi, sofa_anchor,
+                                "tv_lounge", lounge.group_key)
+        return sofa, tv_distance, lateral
+
+    def _sofa_margin(self, sofa: _Obj) -> float:
+        return self.cfg.middle_margin if sofa.anchor == "middle" else 0.0
+
+    def _commit_sofa_and_wall_tv(self, rs: _RoomState, lounge: _Lounge, sofa: _Obj, unit_pose,
+                                 lateral: float) -> _Obj | None:
+        """The sofa, then the tv on the wall opposite it (on the sofa's axis, else on the
+        unit's); None, with nothing committed, if either does not fit."""
+        placer = self.placer
+        seg, u = unit_pose[3], unit_pose[4]
+        if not placer.floor_ok(rs, sofa, self._sofa_margin(sofa)):
+            return None
+        sofa = placer.commit(rs, sofa)
+        for along in (u + lateral, u):
+            tv = placer.place_on_wall(rs, "tv_monitor", 1, seed=lounge.tv_seed, group="tv_lounge",
+                                      gkey=lounge.group_key, seg_u=(seg, along), tries=10)
+            if tv is not None:
+                return sofa
+        placer.uncommit(rs, sofa)
+        return None
+
+    def _commit_sofa_and_tv_stand(self, rs: _RoomState, lounge: _Lounge, sofa: _Obj,
+                                  unit_pose) -> _Obj | None:
+        """The stand against the wall, the sofa facing it, then the tv on the stand; None,
+        with nothing committed, if the stand or the sofa does not fit."""
+        placer = self.placer
+        x, y, yaw = unit_pose[:3]
+        kind, variant = lounge.stand
+        stand = placer.make(kind, variant, lounge.stand_seed, rs.room.room_id, x, y, 0.0, yaw, "wall",
+                            "tv_lounge", lounge.group_key)
+        if not placer.floor_ok(rs, stand):
+            return None
+        stand = placer.commit(rs, stand)
+        if not placer.floor_ok(rs, sofa, self._sofa_margin(sofa)):
+            placer.uncommit(rs, stand)
+            return None
+        # the anchor goes first in placement order
+        placer.uncommit(rs, stand)
+        sofa = placer.commit(rs, sofa)
+        stand.targets = placer.targets(rs, stand)
+        stand = placer.commit(rs, stand)
+        tv = placer.place_on_top(rs, "tv_monitor", 0, support_id=stand.id, seed=lounge.tv_seed, tries=20)
+        if tv is not None:
+            tv.group, tv.gkey = "tv_lounge", lounge.group_key
+        return sofa
+
+    def _lounge_coffee_table(self, rs: _RoomState, lounge: _Lounge, sofa: _Obj) -> bool:
+        """A coffee table 0.4 m in front of the sofa."""
+        placer = self.placer
+        seed = placer.new_seed()
+        info = asset_summary("table", 2, seed)
+        ahead = float(lounge.sofa_info.hi[0]) + 0.4 + float(-info.lo[0])
+        x, y = _to_world(sofa, sofa.yaw, ahead, 0.0)
+        cand = placer.make("table", 2, seed, rs.room.room_id, x, y, 0.0, sofa.yaw, "middle", "tv_lounge",
+                           lounge.group_key)
+        if placer.floor_ok(rs, cand, self.cfg.member_margin):
+            placer.commit(rs, cand)
+            return True
+        return False
+
+    def _lounge_armchair(self, rs: _RoomState, lounge: _Lounge, sofa: _Obj, tv_distance: float) -> bool:
+        """An armchair beside the sofa, turned towards the middle of the sofa-tv area."""
+        placer = self.placer
+        seed = placer.new_seed()
+        info = asset_summary("seating", 0, seed)
+        sofa_info = lounge.sofa_info
+        area_centre = np.array([sofa.x, sofa.y]) + np.array([math.cos(sofa.yaw), math.sin(sofa.yaw)]) * (
+            float(sofa_info.hi[0]) + tv_distance / 2)
+        half_diagonal = float(np.hypot(*(info.hi[:2] - info.lo[:2]))) / 2
+        sides = [1.0, -1.0] if self.rng.random() < 0.5 else [-1.0, 1.0]
+        for sign in sides:
+            for forward in (0.6, 0.9, 0.3, 1.2):
+                beside = sign * (float(sofa_info.hi[1]) + 0.3 + half_diagonal)
+                x, y = _to_world(sofa, sofa.yaw, forward, beside)
+                yaw = math.atan2(area_centre[1] - y, area_centre[0] - x)
+                cand = placer.make("seating", 0, seed, rs.room.room_id, x, y, 0.0, yaw, "middle", "tv_lounge",
+                                   lounge.group_key)
+                if placer.floor_ok(rs, cand, self.cfg.member_margin):
+                    placer.commit(rs, cand)
+                    return True
+        return False
+
+    def group_dining(self, rs: _RoomState, n_chairs: int) -> bool:
+        """A free-standing dining table with up to n_chairs identical chairs facing it."""
+        cfg, placer = self.cfg, self.placer
+        room_id = rs.room.room_id
+        table_variant = int(_pick(self.rng, (0, 1)))
+        table_seed = placer.new_seed()
+        table_info = asset_summary("table", table_variant, table_seed)
+        chair_variant = int(_pick(self.rng, (0, 2)))
+        chair_seed = placer.new_seed()  # identical chairs
+        chair_info = asset_summary("chair", chair_variant, chair_seed)
+        chair_depth = float(chair_info.hi[0] - chair_info.lo[0])
+        group_key = self.new_group_key()
+        table = None
+        for k in range(cfg.max_tries):
+            margin = chair_depth + 0.05 + 0.35 if k < (2 * cfg.max_tries) // 3 else cfg.middle_margin
+            pose = placer.middle_pose(rs, table_info, "axis", margin)
+            if pose is None:
+                continue
+            x, y, yaw = pose
+            cand = placer.make("table", table_variant, table_seed, room_id, x, y, 0.0, yaw, "middle", "dining",
+                               group_key)
+            if placer.floor_ok(rs, cand, margin):
+                table = placer.commit(rs, cand)
+                break
+        if table is None:
+            return False
+        if table_variant == 1:
+            slots = self._round_table_slots(table_info, chair_info, n_chairs)
+        else:
+            slots = _long_table_slots(table_info, chair_info, n_chairs)
+        for local_x, local_y, local_yaw in slots:
+            x, y = _to_world(table, table.yaw, local_x, local_y)
+            cand = placer.make("chair", chair_variant, chair_seed, room_id, x, y, 0.0, table.yaw + local_yaw,
+                               "middle", "dining", group_key)
+            if placer.floor_ok(rs, cand, cfg.member_margin):
+                placer.commit(rs, cand)
+        return True
+
+    def _round_table_slots(self, table_info: _Info, chair_info: _Info, n_chairs: int):
+        """(local x, local y, local yaw) of the chairs evenly around a round table."""
+        chair_width = float(chair_info.hi[1] - chair_info.lo[1])
+        radius = float(table_info.hi[0]) + _CHAIR_GAP + float(chair_info.hi[0])
+        most = max(2, int((2 * math.pi * (float(table_info.hi[0]) + 0.1)) // (chair_width + 0.12)))
+        n = min(n_chairs, most, 6)
+        start = float(self.rng.uniform(0, 2 * math.pi)) if self.rng.random() < 0.3 else 0.0
+        slots = []
+        for j in range(n):
+            angle = start + 2 * math.pi * j / n
+            slots.append((radius * math.cos(angle), radius * math.sin(angle), angle + math.pi))
+        return slots
+
+    def group_desk(self, rs: _RoomState, monitor: bool, lamp: bool) -> bool:
+        """A desk (table variant 3) on a wall, an office chair in front, a monitor and a lamp."""
+        cfg, placer = self.cfg, self.placer
+        room_id = rs.room.room_id
+        desk_seed = placer.new_seed()
+        desk_info = asset_summary("table", 3, desk_seed)
+        chair_seed = placer.new_seed()
+        chair_info = asset_summary("chair", 1, chair_seed)
+        group_key = self.new_group_key()
+        for _ in range(cfg.max_tries):
+            pose = placer.wall_pose(rs, desk_info, kind="table", gkey=group_key)
+            if pose is None:
+                return False
+            x, y, yaw = pose[:3]
+            cand = placer.make("table", 3, desk_seed, room_id, x, y, 0.0, yaw, "wall", "desk", group_key)
+            if placer.floor_ok(rs, cand):   # its front zone keeps room for the chair
+                desk = placer.commit(rs, cand)
+                break
+        else:
+            return False
+        for lateral in (float(self.rng.uniform(-0.12, 0.12)), 0.0):
+            ahead = float(desk_info.hi[0]) + 0.05 + float(chair_info.hi[0])
+            x, y = _to_world(desk, yaw, ahead, lateral)
+            cand = placer.make("chair", 1, chair_seed, room_id, x, y, 0.0, yaw + math.pi, "middle", "desk",
+                               group_key)
+            if placer.floor_ok(rs, cand, cfg.member_margin):
+                placer.commit(rs, cand)
+                break
+        if monitor:
+            screen = placer.place_on_top(rs, "tv_monitor", 2, support_id=desk.id, tries=20)
+            if screen is not None:
+                screen.group, screen.gkey = "desk", group_key
+        if lamp:
+            placer.place_on_top(rs, "table_lamp", int(self.rng.integers(2)), support_id=desk.id, tries=20)
+        return True
+
+    # -- single objects ---------------------------------------------------------------------
+    def _single_wishes(self, counts: dict[str, int], essentials: set[str], room_type: str, area: float):
+        """The objects left to place one by one, as (floor, on-wall, on-top) wish lists."""
         floor, walls, tops = [], [], []
         for kind, n in counts.items():
             for _ in range(n):
-                vs = _SINGLE_VARIANTS.get(kind, {})
-                choices = vs.get(rt, vs.get("*", tuple(range(num_variants(kind)))))
-                if kind == "counter" and any(wh.kind == "counter" for wh in floor) and area > 14:
+                choices = _variant_choices(kind, room_type)
+                if kind == "counter" and any(wish.kind == "counter" for wish in floor) and area > 14:
                     choices = (1, 0)
                 if kind == "bathtub" and area < 6.0:
                     choices = (0,)
-                v = int(_pick(rng, choices))
-                a = _anchor(kind, v)
-                w = _Wish(kind, v, kind in ess)
-                if a == "on_wall":
-                    walls.append(w)
-                elif a == "on_top":
-                    w.support_kinds = _ON.get(kind, PRIORS[kind].on)
-                    tops.append(w)
+                variant = int(_pick(self.rng, choices))
+                anchor = _anchor(kind, variant)
+                wish = _Wish(kind, variant, kind in essentials)
+                if anchor == "on_wall":
+                    walls.append(wish)
+                elif anchor == "on_top":
+                    wish.support_kinds = _ON.get(kind, PRIORS[kind].on)
+                    tops.append(wish)
                 else:
-                    floor.append(w)
-        # essentials first, then big things first
-        ess_order = [k for opts in _ESSENTIALS.get(rt, ()) for k in opts]
+                    floor.append(wish)
+        essential_order = [k for options in _ESSENTIALS.get(room_type, ()) for k in options]
 
-        def key(w):  # essentials in their listed order, then big things first
-            if w.essential:
-                return (0, ess_order.index(w.kind) if w.kind in ess_order else 99, 0.0)
-            return (1, 0, -_NOMINAL_AREA.get(w.kind, 0.5))
-        floor.sort(key=key)
+        def placing_order(wish):  # essentials in their listed order, then big things first
+            if wish.essential:
+                return (0, essential_order.index(wish.kind) if wish.kind in essential_order else 99, 0.0)
+            return (1, 0, -_NOMINAL_AREA.get(wish.kind, 0.5))
+        floor.sort(key=placing_order)
+        return floor, walls, tops
 
-        for w in floor:
+    def _place_floor_wishes(self, rs: _RoomState, floor: list[_Wish], essentials: set[str]) -> None:
+        placer, room_type = self.placer, rs.room.room_type
+        for wish in floor:
             near = None
-            if w.kind == "sink" and rt == "kitchen":
+            if wish.kind == "sink" and room_type == "kitchen":
                 near = next((o for o in rs.objs if o.kind == "counter" and o.anchor == "wall"), None)
-            o = self.place_floor(rs, w.kind, w.variant, near=near)
-            if o is None and w.essential:
+            placed = placer.place_floor(rs, wish.kind, wish.variant, near=near)
+            if placed is None and wish.essential:
                 # other variants (another asset each) before giving up
-                vs = _SINGLE_VARIANTS.get(w.kind, {})
-                choices = vs.get(rt, vs.get("*", tuple(range(num_variants(w.kind)))))
-                alts = [v for v in dict.fromkeys(choices) if v != w.variant
-                        and _anchor(w.kind, v) not in ("on_wall", "on_top")]
-                alts = [alts[i] for i in rng.permutation(len(alts))] + [w.variant]
-                for v in alts[:2]:
-                    o = self.place_floor(rs, w.kind, v, tries=max(10, cfg.max_tries // 2))
-                    if o is not None:
+                alternatives = [v for v in dict.fromkeys(_variant_choices(wish.kind, room_type))
+                                if v != wish.variant and _anchor(wish.kind, v) not in ("on_wall", "on_top")]
+                alternatives = [alternatives[i] for i in self.rng.permutation(len(alternatives))] + [wish.variant]
+                for variant in alternatives[:2]:
+                    placed = placer.place_floor(rs, wish.kind, variant, tries=max(10, self.cfg.max_tries // 2))
+                    if placed is not None:
                         break
-                if o is None and w.kind == "bathtub" and "shower" not in ess:
-                    self.place_floor(rs, "shower", int(rng.integers(num_variants("shower"))))
+                if placed is None and wish.kind == "bathtub" and "shower" not in essentials:
+                    placer.place_floor(rs, "shower", int(self.rng.integers(num_variants("shower"))))
 
-        for w in walls:
-            o = self.place_on_wall(rs, w.kind, w.variant)
-            if o is None and w.kind == "towel":
-                self.place_on_top(rs, "towel", 2, support_kinds=_ON["towel"])
+    def _place_top_wishes(self, rs: _RoomState, tops: list[_Wish]) -> None:
+        """On-top objects; one without a support falls back to its floor or on-wall variant."""
+        placer = self.placer
+        for wish in tops:
+            if placer.place_on_top(rs, wish.kind, wish.variant, support_kinds=wish.support_kinds) is not None:
+                continue
+            fallback = _FALLBACK.get(wish.kind)
+            if fallback is None:
+                continue
+            anchor = _anchor(wish.kind, fallback)
+            if anchor == "on_wall":
+                placer.place_on_wall(rs, wish.kind, fallback)
+            elif anchor != "on_top":
+                placer.place_floor(rs, wish.kind, fallback)
 
-        for w in tops:
-            o = self.place_on_top(rs, w.kind, w.variant, support_kinds=w.support_kinds)
-            if o is None:
-                fb = _FALLBACK.get(w.kind)
-                if fb is None:
+    def _place_clutter(self, rs: _RoomState, kind_weights: dict[str, int], density: float) -> None:
+        """Unlabelled clutter, drawn by the clutter kinds' weights in the room type."""
+        rng, placer = self.rng, self.placer
+        lo, hi = self.cfg.clutter_per_room
+        n_clutter = int(round(int(rng.integers(lo, hi + 1)) * density)) if hi >= lo else 0
+        clutter_kinds = [(k, w) for k, w in kind_weights.items() if PRIORS[k].category is None]
+        if not clutter_kinds or n_clutter <= 0:
+            return
+        weights = np.array([w for _, w in clutter_kinds], float)
+        for _ in range(n_clutter):
+            kind = clutter_kinds[int(rng.choice(len(clutter_kinds), p=weights / weights.sum()))][0]
+            variant = int(rng.integers(num_variants(kind)))
+            if kind in ("vase", "box") and rng.random() < 0.5:
+                if placer.place_on_top(rs, kind, variant, support_kinds=_ON[kind]) is not None:
                     continue
-                a = _anchor(w.kind, fb)
-                if a == "on_wall":
-                    self.place_on_wall(rs, w.kind, fb)
-                elif a != "on_top":
-                    self.place_floor(rs, w.kind, fb)
+            if PRIORS[kind].anchor == "on_top":
+                placer.place_on_top(rs, kind, variant, support_kinds=PRIORS[kind].on)
+            else:
+                placer.place_floor(rs, kind, variant)
 
-        # --- clutter
-        lo, hi = cfg.clutter_per_room
-        nclut = int(round(int(rng.integers(lo, hi + 1)) * dens)) if hi >= lo else 0
-        ck = [(k, w) for k, w in weights.items() if PRIORS[k].category is None]
-        if ck and nclut > 0:
-            wts = np.array([w for _, w in ck], float)
-            for _ in range(nclut):
-                kind = ck[int(rng.choice(len(ck), p=wts / wts.sum()))][0]
-                v = int(rng.integers(num_variants(kind)))
-                a = PRIORS[kind].anchor
-                if kind in ("vase", "box") and rng.random() < 0.5:
-                    if self.place_on_top(rs, kind, v, support_kinds=_ON[kind]) is not None:
-                        continue
-                if a == "on_top":
-                    self.place_on_top(rs, kind, v, support_kinds=PRIORS[kind].on)
-                else:
-                    self.place_floor(rs, kind, v)
 
-    def run(self) -> tuple[PlacedObject, ...]:
-        # big public rooms first does not matter: rooms are independent; keep plan order
-        for rs in self.rooms:
-            self.furnish(rs)
-        out = []
-        for o in self.objs:
-            out.append(PlacedObject(
-                instance_id=o.id, kind=o.kind, category=o.category, variant=o.variant, asset_seed=o.seed,
-                room_id=o.room, position=(_r(o.x), _r(o.y), _r(o.z)), yaw=_r(math.remainder(o.yaw, 2 * math.pi)),
-                support=o.support, group=o.group,
-                footprint=tuple((_r(p[0]), _r(p[1])) for p in o.quad)))
-        return tuple(out)
+_CHAIR_GAP = 0.05   # m between a dining table's edge and its chairs
+
+
+def _long_table_slots(table_info: _Info, chair_info: _Info, n_chairs: int):
+    """(local x, local y, local yaw) of up to n_chairs chairs at a rectangular table: a centred
+    pair on the long sides first, then the two ends, then the rest of the long sides."""
+    lo, hi = table_info.lo, table_info.hi
+    chair_width = float(chair_info.hi[1] - chair_info.lo[1])
+    chair_reach = float(chair_info.hi[0])
+    long_len = float(hi[1] - lo[1])
+    k = max(1, int((long_len + 0.05) // (chair_width + 0.15)))
+    spacing = long_len / k
+    sides = []   # (pair j's chair on the +x side, its chair on the -x side)
+    for j in range(k):
+        y = float(lo[1]) + spacing * (j + 0.5)
+        sides.append(((float(hi[0]) + _CHAIR_GAP + chair_reach, y, math.pi),
+                      (float(lo[0]) - _CHAIR_GAP - chair_reach, y, 0.0)))
+    ends = [(0.0, float(hi[1]) + _CHAIR_GAP + chair_reach, -math.pi / 2),
+            (0.0, float(lo[1]) - _CHAIR_GAP - chair_reach, math.pi / 2)]
+    by_centre = sorted(range(k), key=lambda j: abs(j - (k - 1) / 2))
+    order = [*sides[by_centre[0]], *ends]
+    for j in by_centre[1:]:
+        order += sides[j]
+    return order[:n_chairs]
 
 
 def _inside_rects_quad(q: np.ndarray, sup: np.ndarray) -> bool:
@@ -1583,7 +1718,7 @@ def place_furniture(plan: FloorPlan, seed: int, config: PlacementConfig = Placem
         raise RimbenchError(f"clutter_per_room={config.clutter_per_room!r}: need 0 <= lo <= hi")
     if config.max_tries < 1 or config.density < 0 or config.cell <= 0:
         raise RimbenchError(f"bad PlacementConfig {config!r}: max_tries >= 1, density >= 0, cell > 0")
-    return _Placer(plan, int(seed), config).run()
+    return _Furnisher(plan, int(seed), config).run()
 
 
 def object_box(obj: PlacedObject) -> tuple[np.ndarray, float, float]:
