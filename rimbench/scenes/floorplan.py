@@ -39,7 +39,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
+from scipy import ndimage
 
 from rimbench.errors import RimbenchError
 
@@ -526,14 +528,43 @@ def _fail(msg: str):
 
 
 def _validate(cfg: FloorPlanConfig) -> tuple[list, dict, int]:
-    def num(name, v):
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-            _fail(f"FloorPlanConfig.{name}={v!r}: must be a finite number")
+    """(room specs that fit, area range per room type, min room width in cells) of a valid
+    config; a RimbenchError naming the first bad field otherwise."""
+    _validate_scalars(cfg)
+    k = int(math.ceil(cfg.min_room_width / cfg.cell - 1e-9))
+    if cfg.min_room_width <= 0 or k * cfg.cell < cfg.door_width_range[1] + 2 * cfg.door_margin:
+        _fail(f"FloorPlanConfig.min_room_width={cfg.min_room_width}: must be > 0 and hold a door "
+              f"({cfg.door_width_range[1] + 2 * cfg.door_margin:.2f} m)")
+    cw = max(1, int(round(cfg.corridor_width / cfg.cell)))
+    if cfg.max_extent <= 0:
+        _fail(f"FloorPlanConfig.max_extent={cfg.max_extent}: must be > 0")
+    ranges = _validate_area_ranges(cfg)
+    specs = _validate_room_specs(cfg, ranges)
+    # fit within max_extent: the smallest footprint of each spec (square house of the min areas)
+    fitting = []
+    need_min = math.inf
+    for w, types in specs:
+        a = sum(ranges[t][0] for t in types if t != _C)
+        if _C in types:
+            a += cw * cfg.cell * 2 * k * cfg.cell
+        side = math.sqrt(a) + cfg.wall_thickness
+        side = max(side, k * cfg.cell + cfg.wall_thickness)
+        need_min = min(need_min, side)
+        if side * 1.05 <= cfg.max_extent:
+            fitting.append((w, types))
+    if not fitting:
+        _fail(f"FloorPlanConfig.max_extent={cfg.max_extent}: too small for the requested rooms "
+              f"(needs at least {need_min * 1.05:.1f} m)")
+    return fitting, ranges, k
 
+
+def _validate_scalars(cfg: FloorPlanConfig) -> None:
     for name in ("cell", "wall_thickness", "open_connection_prob", "max_extent", "door_margin",
                  "open_min_width", "door_height", "door_clearance", "min_room_width", "corridor_width",
                  "notch_prob"):
-        num(name, getattr(cfg, name))
+        v = getattr(cfg, name)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            _fail(f"FloorPlanConfig.{name}={v!r}: must be a finite number")
     for name in ("min_rooms", "max_rooms", "max_attempts"):
         v = getattr(cfg, name)
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool):
@@ -563,22 +594,16 @@ def _validate(cfg: FloorPlanConfig) -> tuple[list, dict, int]:
     if not (0.0 < cfg.door_height < cfg.wall_height_range[0]):
         _fail(f"FloorPlanConfig.door_height={cfg.door_height}: must be in (0, wall_height_range min="
               f"{cfg.wall_height_range[0]})")
-    if not (0.0 <= cfg.open_connection_prob <= 1.0):
-        _fail(f"FloorPlanConfig.open_connection_prob={cfg.open_connection_prob}: must be in [0, 1]")
-    if not (0.0 <= cfg.notch_prob <= 1.0):
-        _fail(f"FloorPlanConfig.notch_prob={cfg.notch_prob}: must be in [0, 1]")
+    for name in ("open_connection_prob", "notch_prob"):
+        if not (0.0 <= getattr(cfg, name) <= 1.0):
+            _fail(f"FloorPlanConfig.{name}={getattr(cfg, name)}: must be in [0, 1]")
     if cfg.open_min_width < cfg.door_width_range[0]:
         _fail(f"FloorPlanConfig.open_min_width={cfg.open_min_width}: must be >= door_width_range min")
     if cfg.door_clearance < 0:
         _fail(f"FloorPlanConfig.door_clearance={cfg.door_clearance}: must be >= 0")
-    k = int(math.ceil(cfg.min_room_width / cfg.cell - 1e-9))
-    if cfg.min_room_width <= 0 or k * cfg.cell < cfg.door_width_range[1] + 2 * cfg.door_margin:
-        _fail(f"FloorPlanConfig.min_room_width={cfg.min_room_width}: must be > 0 and hold a door "
-              f"({cfg.door_width_range[1] + 2 * cfg.door_margin:.2f} m)")
-    cw = max(1, int(round(cfg.corridor_width / cfg.cell)))
-    if cfg.max_extent <= 0:
-        _fail(f"FloorPlanConfig.max_extent={cfg.max_extent}: must be > 0")
 
+
+def _validate_area_ranges(cfg: FloorPlanConfig) -> dict[str, tuple[float, float]]:
     ranges = {}
     try:
         for t, lo, hi in cfg.room_area_ranges:
@@ -589,6 +614,11 @@ def _validate(cfg: FloorPlanConfig) -> tuple[list, dict, int]:
             ranges[t] = (float(lo), float(hi))
     except (TypeError, ValueError):
         _fail(f"FloorPlanConfig.room_area_ranges={cfg.room_area_ranges!r}: must be (type, min, max) triples")
+    return ranges
+
+
+def _validate_room_specs(cfg: FloorPlanConfig, ranges) -> list[tuple[float, tuple[str, ...]]]:
+    """The weighted room specs with min_rooms..max_rooms rooms and a weight above 0."""
     specs = []
     try:
         items = list(cfg.room_specs)
@@ -620,22 +650,7 @@ def _validate(cfg: FloorPlanConfig) -> tuple[list, dict, int]:
     if not specs:
         _fail(f"FloorPlanConfig.room_specs: no spec with weight > 0 has between min_rooms={cfg.min_rooms} "
               f"and max_rooms={cfg.max_rooms} rooms")
-    # fit within max_extent: the smallest footprint of each spec (square house of the min areas)
-    fitting = []
-    need_min = math.inf
-    for w, types in specs:
-        a = sum(ranges[t][0] for t in types if t != _C)
-        if _C in types:
-            a += cw * cfg.cell * 2 * k * cfg.cell
-        side = math.sqrt(a) + cfg.wall_thickness
-        side = max(side, k * cfg.cell + cfg.wall_thickness)
-        need_min = min(need_min, side)
-        if side * 1.05 <= cfg.max_extent:
-            fitting.append((w, types))
-    if not fitting:
-        _fail(f"FloorPlanConfig.max_extent={cfg.max_extent}: too small for the requested rooms "
-              f"(needs at least {need_min * 1.05:.1f} m)")
-    return fitting, ranges, k
+    return specs
 
 
 # ---------------------------------------------------------------------------------------------
@@ -681,183 +696,25 @@ def _aspect(rect):
 
 
 def _attempt(rng, types, ranges, k, cfg: FloorPlanConfig):
-    c = cfg.cell
+    """One try at dividing a sampled footprint among the rooms: (grid of room indices, target
+    areas). Raises _Fail when the rooms do not fit; the caller re-draws from the same rng."""
     n = len(types)
-    cw = max(1, int(round(cfg.corridor_width / c)))
-    has_corr = _C in types
-    targets = np.array([0.0 if t == _C else rng.uniform(*ranges[t]) for t in types])
-    S = float(targets.sum())
-    # footprint
-    aspect = rng.uniform(1.0, min(2.7, 1.2 + 0.2 * n))
-    notch = n >= 3 and rng.random() < cfg.notch_prob
-    nf = (rng.uniform(0.25, 0.45), rng.uniform(0.25, 0.45)) if notch else (0.0, 0.0)
-    area = S / (1.0 - nf[0] * nf[1])
-    if has_corr:
-        frac = rng.uniform(0.55, 0.95)
-        cwm = cw * c
-        W = aspect * (cwm * frac + math.sqrt((cwm * frac) ** 2 + 4 * area / aspect)) / 2
-        H = (area + cwm * frac * W) / W
-    else:
-        frac = 0.0
-        W = math.sqrt(area * aspect)
-        H = area / W
-    lim = (cfg.max_extent - cfg.wall_thickness) / c
-    nx = int(round(W / c))
-    ny = int(round(H / c))
-    if nx > lim:
-        nx = int(lim)
-        ny = int(round(area / (nx * c * c)))
-    ny = min(ny, int(lim))
-    nx = max(nx, k)
-    ny = max(ny, k)
-    swap = rng.random() < 0.5
-    grid = np.full((nx + 2, ny + 2), VOID, dtype=np.int16)
-    grid[1:-1, 1:-1] = FREE
-    if notch:
-        kx = max(k, int(round(nf[0] * nx)))
-        ky = max(k, int(round(nf[1] * ny)))
-        if nx - kx >= 2 * k and ny - ky >= 2 * k:
-            corner = int(rng.integers(4))
-            xs = slice(1, 1 + kx) if corner in (0, 3) else slice(nx + 1 - kx, nx + 1)
-            ys = slice(1, 1 + ky) if corner in (0, 1) else slice(ny + 1 - ky, ny + 1)
-            grid[xs, ys] = VOID
+    target_areas = np.array([0.0 if t == _C else rng.uniform(*ranges[t]) for t in types])
+    grid, corridor_fraction, swap = _footprint(rng, n, float(target_areas.sum()), _C in types, k, cfg)
     rects: list[list] = [[] for _ in range(n)]
-    order = list(range(n))
-    # corridor first: a straight strip along x (the long axis before the optional swap)
-    if has_corr:
-        ci = types.index(_C)
-        lo_j = 1 + k
-        hi_j = ny + 1 - k - cw
-        if hi_j < lo_j:
-            raise _Fail("no room for corridor")
-        j0 = int(rng.integers(max(lo_j, int(1 + 0.3 * ny - cw / 2)), max(lo_j, min(hi_j, int(1 + 0.7 * ny - cw / 2))) + 1))
-        band = np.all(grid[:, j0:j0 + cw] == FREE, axis=1)
-        idx = np.nonzero(band)[0]
-        if len(idx) < 2 * k:
-            raise _Fail("corridor band")
-        xa, xb = int(idx[0]), int(idx[-1]) + 1  # contiguous because the notch is at a corner
-        L = max(2 * k, int(round(frac * (xb - xa))))
-        L = min(L, xb - xa)
-        if rng.random() < 0.6:
-            x0 = xa if rng.random() < 0.5 else xb - L
-        else:
-            x0 = int(rng.integers(xa, xb - L + 1))
-        rects[ci] = [(x0, j0, x0 + L, j0 + cw)]
-        grid[x0:x0 + L, j0:j0 + cw] = ci
-        order = [i for i in order if i != ci]
-    # seeds: big/public rooms first, bathrooms last
-    prio = {_L: 0, _K: 1, _D: 2, _G: 3, _B: 4, _O: 5, _T: 6}
-    order.sort(key=lambda i: (prio[types[i]], i))
-    pref_nb = {_K: (_L, _D), _D: (_L, _K), _T: (_B, _C), _O: (_L, _C), _B: (_C,), _G: (_C, _L)}
-    seeds = {}
-    if has_corr:
-        r0 = rects[types.index(_C)][0]
-        seeds[types.index(_C)] = ((r0[0] + r0[2]) / 2, (r0[1] + r0[3]) / 2)
-    for i in order:
-        free = (grid == FREE).astype(np.int32)
-        cs = np.pad(free, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
-        win = cs[k:, k:] - cs[:-k, k:] - cs[k:, :-k] + cs[:-k, :-k]
-        cand = np.argwhere(win == k * k)
-        if len(cand) == 0:
-            raise _Fail("no seed space")
-        centers = cand + k / 2.0
-        wgt = np.ones(len(cand))
-        if seeds:
-            sp = np.array(list(seeds.values()))
-            dist = np.sqrt(((centers[:, None, :] - sp[None, :, :]) ** 2).sum(-1)) * c
-            wgt *= (dist.min(1) + 0.5) ** 2
-            prefs = [seeds[j] for j in seeds if types[j] in pref_nb.get(types[i], ())]
-            if prefs:
-                pp = np.array(prefs)
-                dp = np.sqrt(((centers[:, None, :] - pp[None, :, :]) ** 2).sum(-1)).min(1) * c
-                wgt *= np.exp(-dp / 2.5)
-        wgt /= wgt.sum()
-        pick = cand[int(rng.choice(len(cand), p=wgt))]
-        x0, y0 = int(pick[0]), int(pick[1])
-        rects[i] = [(x0, y0, x0 + k, y0 + k)]
-        grid[x0:x0 + k, y0:y0 + k] = i
-        seeds[i] = (x0 + k / 2.0, y0 + k / 2.0)
-    tcells = targets / (c * c)
+    if _C in types:
+        _lay_corridor(rng, grid, types.index(_C), rects, corridor_fraction, k, cfg)
+    _seed_rooms(rng, grid, types, rects, k, cfg.cell)
+    target_cells = target_areas / (cfg.cell * cfg.cell)
     growers = [i for i in range(n) if types[i] != _C]
-
-    def cells(i):
-        return sum((r[2] - r[0]) * (r[3] - r[1]) for r in rects[i])
-
-    # phase 1: rectangles, in proportion to the area deficit
-    blocked = set()
-    while True:
-        live = [i for i in growers if i not in blocked and cells(i) < tcells[i]]
-        if not live:
-            break
-        p = np.array([(tcells[i] - cells(i)) / tcells[i] for i in live])
-        i = live[int(rng.choice(len(live), p=p / p.sum()))]
-        rect = rects[i][0]
-        opts, ow = [], []
-        for d in range(4):
-            if np.all(grid[_strip(rect, d)] == FREE):
-                nr = _grown(rect, d)
-                a = _aspect(nr)
-                if a <= 2.0 or a < _aspect(rect):
-                    opts.append(nr)
-                    ow.append(1.0 / a ** 2)
-        if not opts:
-            blocked.add(i)
-            continue
-        ow = np.array(ow)
-        nr = opts[int(rng.choice(len(opts), p=ow / ow.sum()))]
-        grid[nr[0]:nr[2], nr[1]:nr[3]] = np.where(grid[nr[0]:nr[2], nr[1]:nr[3]] == FREE, i,
-                                                  grid[nr[0]:nr[2], nr[1]:nr[3]])
-        rects[i] = [nr]
-
-    # phase 2: L arms for rooms well short of their target
-    for i in growers:
-        if cells(i) >= 0.85 * tcells[i]:
-            continue
-        rect = rects[i][0]
-        best = None
-        for d in range(4):
-            strip = grid[_strip(rect, d)].ravel()
-            m = len(strip)
-            free = strip == FREE
-            for end in (0, 1):
-                run = 0
-                seq = free if end == 0 else free[::-1]
-                while run < m and seq[run]:
-                    run += 1
-                if run < k or run >= m:
-                    continue
-                x0, y0, x1, y1 = rect
-                if d in (0, 1):
-                    ya, yb = (y0, y0 + run) if end == 0 else (y1 - run, y1)
-                    xa, xb = (x1, x1 + k) if d == 0 else (x0 - k, x0)
-                else:
-                    xa, xb = (x0, x0 + run) if end == 0 else (x1 - run, x1)
-                    ya, yb = (y1, y1 + k) if d == 2 else (y0 - k, y0)
-                if xa < 0 or ya < 0 or xb > grid.shape[0] or yb > grid.shape[1]:
-                    continue
-                if np.all(grid[xa:xb, ya:yb] == FREE):
-                    score = run + rng.random()
-                    if best is None or score > best[0]:
-                        best = (score, (xa, ya, xb, yb), d)
-        if best is None:
-            continue
-        _, arm, d = best
-        grid[arm[0]:arm[2], arm[1]:arm[3]] = i
-        rects[i].append(arm)
-        while cells(i) < tcells[i]:
-            sl = _strip(arm, d)
-            if not np.all(grid[sl] == FREE):
-                break
-            arm = _grown(arm, d)
-            grid[sl] = i
-            rects[i][1] = arm
-
-    # phase 3: fill the rest (any room, rectangular or L-keeping growth, smallest ratio first)
+    _grow_rectangles(rng, grid, rects, growers, target_cells)
+    _grow_arms(rng, grid, rects, growers, target_cells, k)
+    # fill the rest (any room, rectangular or L-keeping growth, smallest ratio first)
     progress = True
     while progress and np.any(grid == FREE):
         progress = False
-        ratio = sorted(growers, key=lambda i: (_cells_of(grid, i) / tcells[i], i))
-        for i in ratio:
+        by_ratio = sorted(growers, key=lambda i: (_cells_of(grid, i) / target_cells[i], i))
+        for i in by_ratio:
             if _grow_generic(grid, i, rng, k):
                 progress = True
                 break
@@ -866,7 +723,194 @@ def _attempt(rng, types, ranges, k, cfg: FloorPlanConfig):
         _absorb_pockets(grid, growers, rng, k)
     if swap:  # the long axis (and the corridor) along y instead of x
         grid = np.ascontiguousarray(grid.T)
-    return grid, targets
+    return grid, target_areas
+
+
+def _footprint(rng, n: int, total_area: float, has_corridor: bool, k: int, cfg: FloorPlanConfig):
+    """The house outline as a grid of FREE cells in a VOID border, with an optional notch at a
+    corner: (grid, the corridor's share of the long side, whether to swap the axes at the end)."""
+    c = cfg.cell
+    aspect = rng.uniform(1.0, min(2.7, 1.2 + 0.2 * n))
+    notch = n >= 3 and rng.random() < cfg.notch_prob
+    notch_fraction = (rng.uniform(0.25, 0.45), rng.uniform(0.25, 0.45)) if notch else (0.0, 0.0)
+    area = total_area / (1.0 - notch_fraction[0] * notch_fraction[1])
+    if has_corridor:
+        corridor_fraction = rng.uniform(0.55, 0.95)
+        corridor_w = max(1, int(round(cfg.corridor_width / c))) * c
+        W = aspect * (corridor_w * corridor_fraction
+                      + math.sqrt((corridor_w * corridor_fraction) ** 2 + 4 * area / aspect)) / 2
+        H = (area + corridor_w * corridor_fraction * W) / W
+    else:
+        corridor_fraction = 0.0
+        W = math.sqrt(area * aspect)
+        H = area / W
+    limit = (cfg.max_extent - cfg.wall_thickness) / c
+    nx = int(round(W / c))
+    ny = int(round(H / c))
+    if nx > limit:
+        nx = int(limit)
+        ny = int(round(area / (nx * c * c)))
+    ny = min(ny, int(limit))
+    nx = max(nx, k)
+    ny = max(ny, k)
+    swap = rng.random() < 0.5
+    grid = np.full((nx + 2, ny + 2), VOID, dtype=np.int16)
+    grid[1:-1, 1:-1] = FREE
+    if notch:
+        kx = max(k, int(round(notch_fraction[0] * nx)))
+        ky = max(k, int(round(notch_fraction[1] * ny)))
+        if nx - kx >= 2 * k and ny - ky >= 2 * k:
+            corner = int(rng.integers(4))
+            xs = slice(1, 1 + kx) if corner in (0, 3) else slice(nx + 1 - kx, nx + 1)
+            ys = slice(1, 1 + ky) if corner in (0, 1) else slice(ny + 1 - ky, ny + 1)
+            grid[xs, ys] = VOID
+    return grid, corridor_fraction, swap
+
+
+def _lay_corridor(rng, grid, ci: int, rects, corridor_fraction: float, k: int, cfg: FloorPlanConfig) -> None:
+    """The corridor (room ci) first: a straight strip along x (the long axis before the
+    optional swap)."""
+    cw = max(1, int(round(cfg.corridor_width / cfg.cell)))
+    ny = grid.shape[1] - 2
+    lo_j = 1 + k
+    hi_j = ny + 1 - k - cw
+    if hi_j < lo_j:
+        raise _Fail("no room for corridor")
+    j0 = int(rng.integers(max(lo_j, int(1 + 0.3 * ny - cw / 2)),
+                          max(lo_j, min(hi_j, int(1 + 0.7 * ny - cw / 2))) + 1))
+    band = np.all(grid[:, j0:j0 + cw] == FREE, axis=1)
+    idx = np.nonzero(band)[0]
+    if len(idx) < 2 * k:
+        raise _Fail("corridor band")
+    xa, xb = int(idx[0]), int(idx[-1]) + 1  # contiguous because the notch is at a corner
+    length = max(2 * k, int(round(corridor_fraction * (xb - xa))))
+    length = min(length, xb - xa)
+    if rng.random() < 0.6:
+        x0 = xa if rng.random() < 0.5 else xb - length
+    else:
+        x0 = int(rng.integers(xa, xb - length + 1))
+    rects[ci] = [(x0, j0, x0 + length, j0 + cw)]
+    grid[x0:x0 + length, j0:j0 + cw] = ci
+
+
+_SEED_PRIORITY = {_L: 0, _K: 1, _D: 2, _G: 3, _B: 4, _O: 5, _T: 6}   # big/public rooms first
+_PREFERRED_NEIGHBOURS = {_K: (_L, _D), _D: (_L, _K), _T: (_B, _C), _O: (_L, _C), _B: (_C,), _G: (_C, _L)}
+
+
+def _seed_rooms(rng, grid, types, rects, k: int, c: float) -> None:
+    """A k x k seed square for every room but the corridor: apart from the rooms seeded
+    before it and near its preferred neighbours."""
+    order = sorted((i for i in range(len(types)) if types[i] != _C), key=lambda i: (_SEED_PRIORITY[types[i]], i))
+    seeds = {}
+    if _C in types:
+        r0 = rects[types.index(_C)][0]
+        seeds[types.index(_C)] = ((r0[0] + r0[2]) / 2, (r0[1] + r0[3]) / 2)
+    for i in order:
+        free = (grid == FREE).astype(np.int32)
+        cs = np.pad(free, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+        window = cs[k:, k:] - cs[:-k, k:] - cs[k:, :-k] + cs[:-k, :-k]
+        cand = np.argwhere(window == k * k)
+        if len(cand) == 0:
+            raise _Fail("no seed space")
+        centers = cand + k / 2.0
+        weight = np.ones(len(cand))
+        if seeds:
+            seeded = np.array(list(seeds.values()))
+            dist = np.sqrt(((centers[:, None, :] - seeded[None, :, :]) ** 2).sum(-1)) * c
+            weight *= (dist.min(1) + 0.5) ** 2
+            preferred = [seeds[j] for j in seeds if types[j] in _PREFERRED_NEIGHBOURS.get(types[i], ())]
+            if preferred:
+                pp = np.array(preferred)
+                dp = np.sqrt(((centers[:, None, :] - pp[None, :, :]) ** 2).sum(-1)).min(1) * c
+                weight *= np.exp(-dp / 2.5)
+        weight /= weight.sum()
+        pick = cand[int(rng.choice(len(cand), p=weight))]
+        x0, y0 = int(pick[0]), int(pick[1])
+        rects[i] = [(x0, y0, x0 + k, y0 + k)]
+        grid[x0:x0 + k, y0:y0 + k] = i
+        seeds[i] = (x0 + k / 2.0, y0 + k / 2.0)
+
+
+def _rect_cells(rects) -> int:
+    return sum((r[2] - r[0]) * (r[3] - r[1]) for r in rects)
+
+
+def _grow_rectangles(rng, grid, rects, growers, target_cells) -> None:
+    """Grow the rooms as rectangles, one cell strip at a time, in proportion to their deficit."""
+    blocked = set()
+    while True:
+        live = [i for i in growers if i not in blocked and _rect_cells(rects[i]) < target_cells[i]]
+        if not live:
+            break
+        p = np.array([(target_cells[i] - _rect_cells(rects[i])) / target_cells[i] for i in live])
+        i = live[int(rng.choice(len(live), p=p / p.sum()))]
+        rect = rects[i][0]
+        options, option_weights = [], []
+        for d in range(4):
+            if np.all(grid[_strip(rect, d)] == FREE):
+                grown = _grown(rect, d)
+                a = _aspect(grown)
+                if a <= 2.0 or a < _aspect(rect):
+                    options.append(grown)
+                    option_weights.append(1.0 / a ** 2)
+        if not options:
+            blocked.add(i)
+            continue
+        option_weights = np.array(option_weights)
+        nr = options[int(rng.choice(len(options), p=option_weights / option_weights.sum()))]
+        grid[nr[0]:nr[2], nr[1]:nr[3]] = np.where(grid[nr[0]:nr[2], nr[1]:nr[3]] == FREE, i,
+                                                  grid[nr[0]:nr[2], nr[1]:nr[3]])
+        rects[i] = [nr]
+
+
+def _grow_arms(rng, grid, rects, growers, target_cells, k: int) -> None:
+    """An L arm for every room well short of its target, grown until it reaches it."""
+    for i in growers:
+        if _rect_cells(rects[i]) >= 0.85 * target_cells[i]:
+            continue
+        best = _best_arm(rng, grid, rects[i][0], k)
+        if best is None:
+            continue
+        _, arm, d = best
+        grid[arm[0]:arm[2], arm[1]:arm[3]] = i
+        rects[i].append(arm)
+        while _rect_cells(rects[i]) < target_cells[i]:
+            strip = _strip(arm, d)
+            if not np.all(grid[strip] == FREE):
+                break
+            arm = _grown(arm, d)
+            grid[strip] = i
+            rects[i][1] = arm
+
+
+def _best_arm(rng, grid, rect, k: int):
+    """(score, arm rect, side) of the longest free k-deep arm off a side of rect, or None."""
+    best = None
+    for d in range(4):
+        strip = grid[_strip(rect, d)].ravel()
+        m = len(strip)
+        free = strip == FREE
+        for end in (0, 1):
+            run = 0
+            seq = free if end == 0 else free[::-1]
+            while run < m and seq[run]:
+                run += 1
+            if run < k or run >= m:
+                continue
+            x0, y0, x1, y1 = rect
+            if d in (0, 1):
+                ya, yb = (y0, y0 + run) if end == 0 else (y1 - run, y1)
+                xa, xb = (x1, x1 + k) if d == 0 else (x0 - k, x0)
+            else:
+                xa, xb = (x0, x0 + run) if end == 0 else (x1 - run, x1)
+                ya, yb = (y1, y1 + k) if d == 2 else (y0 - k, y0)
+            if xa < 0 or ya < 0 or xb > grid.shape[0] or yb > grid.shape[1]:
+                continue
+            if np.all(grid[xa:xb, ya:yb] == FREE):
+                score = run + rng.random()
+                if best is None or score > best[0]:
+                    best = (score, (xa, ya, xb, yb), d)
+    return best
 
 
 def _cells_of(grid, i):
@@ -919,8 +963,6 @@ def _grow_generic(grid, i, rng, k) -> bool:
 
 
 def _label_components(mask):
-    from scipy import ndimage
-
     lab, n = ndimage.label(mask)
     return lab, n
 
@@ -1038,17 +1080,31 @@ def _shared_runs(grid, c):
 
 
 def _choose_openings(rng, types, runs, cfg: FloorPlanConfig):
+    """The openings between rooms (dicts): a randomised spanning tree of doors over the rooms
+    but bathrooms, some extra loops, and one door per bathroom; each placed on the pair's
+    longest shared wall run."""
     n = len(types)
-    m = cfg.door_margin
-    dmin = cfg.door_width_range[0]
     best_len = {key: max(r[3] - r[2] for r in rs) for key, rs in runs.items()}
-    door_ok = {key for key, L in best_len.items() if L >= dmin + 2 * m - 1e-9}
-    baths = [i for i in range(n) if types[i] == _T]
-    others = [i for i in range(n) if types[i] != _T]
-    # spanning tree over non-bathroom rooms (randomised maximum spanning tree, Kruskal)
+    door_ok = {key for key, L in best_len.items()
+               if L >= cfg.door_width_range[0] + 2 * cfg.door_margin - 1e-9}
+    chosen = _connect_rooms(rng, types, door_ok)
+    for bathroom in (i for i in range(n) if types[i] == _T):
+        chosen.append(_bathroom_door(rng, types, door_ok, bathroom))
+    if _C in types and n >= 3:
+        ci = types.index(_C)
+        if sum(ci in e for e in chosen) < 2:
+            raise _Fail("corridor connects < 2 rooms")
+    chosen.sort()
+    return [_opening(rng, types, runs[(a, b)], a, b, cfg) for a, b in chosen]
+
+
+def _connect_rooms(rng, types, door_ok) -> list[tuple[int, int]]:
+    """Room pairs that get an opening: a randomised maximum spanning tree (Kruskal, weighted by
+    type-pair preference) over the non-bathroom rooms, plus loops by type pair."""
+    n = len(types)
     edges = []
     for (a, b) in sorted(door_ok):
-        if a in baths or b in baths:
+        if types[a] == _T or types[b] == _T:
             continue
         pref = _PAIR_PREF.get(frozenset((types[a], types[b])), 1.0)
         edges.append((pref * rng.uniform(0.5, 1.5), a, b))
@@ -1061,16 +1117,15 @@ def _choose_openings(rng, types, runs, cfg: FloorPlanConfig):
             x = parent[x]
         return x
 
-    chosen = []
-    rest = []
-    for w, a, b in edges:
+    chosen, rest = [], []
+    for _, a, b in edges:
         ra, rb = find(a), find(b)
         if ra != rb:
             parent[ra] = rb
             chosen.append((a, b))
         else:
             rest.append((a, b))
-    if len({find(i) for i in others}) > 1:
+    if len({find(i) for i in range(n) if types[i] != _T}) > 1:
         raise _Fail("not connected")
     for a, b in rest:
         pair = frozenset((types[a], types[b]))
@@ -1082,51 +1137,50 @@ def _choose_openings(rng, types, runs, cfg: FloorPlanConfig):
             p = _LOOP_PROB_OTHER
         if rng.random() < p:
             chosen.append((a, b))
-    # each bathroom: one door to its most suitable neighbour
-    for t in baths:
-        opts = []
-        for (a, b) in sorted(door_ok):
-            if t in (a, b):
-                o = b if a == t else a
-                if types[o] == _T:
-                    continue
-                opts.append((_BATH_PREF.get(types[o], 1.0) * rng.uniform(0.7, 1.3), o))
-        if not opts:
-            raise _Fail("bathroom unreachable")
-        opts.sort(key=lambda e: (-e[0], e[1]))
-        o = opts[0][1]
-        chosen.append((min(t, o), max(t, o)))
-    if _C in types and n >= 3:
-        ci = types.index(_C)
-        if sum(ci in e for e in chosen) < 2:
-            raise _Fail("corridor connects < 2 rooms")
-    chosen.sort()
-    out = []
-    for a, b in chosen:
-        rs = sorted(runs[(a, b)], key=lambda r: (-(r[3] - r[2]), r[1], r[2]))
-        run = rs[0]
-        L = run[3] - run[2]
-        pair = frozenset((types[a], types[b]))
-        kind = "door"
-        if (pair in _OPEN_PAIRS and L >= cfg.open_min_width + 2 * m - 1e-9
-                and rng.random() < cfg.open_connection_prob):
-            kind = "open"
-        if kind == "open":
-            full = L - 2 * m
-            if rng.random() < 0.5:
-                w = full
-            else:
-                w = rng.uniform(cfg.open_min_width, max(cfg.open_min_width, min(full, 3.0)))
+    return chosen
+
+
+def _bathroom_door(rng, types, door_ok, bathroom: int) -> tuple[int, int]:
+    """The one door of a bathroom, to its most suitable (jittered preference) neighbour."""
+    options = []
+    for (a, b) in sorted(door_ok):
+        if bathroom in (a, b):
+            other = b if a == bathroom else a
+            if types[other] == _T:
+                continue
+            options.append((_BATH_PREF.get(types[other], 1.0) * rng.uniform(0.7, 1.3), other))
+    if not options:
+        raise _Fail("bathroom unreachable")
+    options.sort(key=lambda e: (-e[0], e[1]))
+    other = options[0][1]
+    return (min(bathroom, other), max(bathroom, other))
+
+
+def _opening(rng, types, pair_runs, a: int, b: int, cfg: FloorPlanConfig) -> dict:
+    """A door or an open connection between rooms a and b on their longest shared run, its
+    width and centre on a 1 cm raster."""
+    m = cfg.door_margin
+    run = sorted(pair_runs, key=lambda r: (-(r[3] - r[2]), r[1], r[2]))[0]
+    L = run[3] - run[2]
+    kind = "door"
+    if (frozenset((types[a], types[b])) in _OPEN_PAIRS and L >= cfg.open_min_width + 2 * m - 1e-9
+            and rng.random() < cfg.open_connection_prob):
+        kind = "open"
+    if kind == "open":
+        full = L - 2 * m
+        if rng.random() < 0.5:
+            w = full
         else:
-            w = rng.uniform(cfg.door_width_range[0], min(cfg.door_width_range[1], L - 2 * m))
-        w = math.floor(w * 100 + 1e-6) / 100
-        lo = run[2] + m + w / 2
-        hi = run[3] - m - w / 2
-        cpos = rng.uniform(lo, hi) if hi > lo else lo
-        cpos = min(max(round(cpos, 2), math.ceil((lo - 1e-9) * 100) / 100), math.floor((hi + 1e-9) * 100) / 100)
-        out.append({"rooms": (a, b), "axis": run[0], "coord": run[1], "lo": cpos - w / 2, "hi": cpos + w / 2,
-                    "center_along": cpos, "width": w, "kind": kind, "side_a": run[4]})
-    return out
+            w = rng.uniform(cfg.open_min_width, max(cfg.open_min_width, min(full, 3.0)))
+    else:
+        w = rng.uniform(cfg.door_width_range[0], min(cfg.door_width_range[1], L - 2 * m))
+    w = math.floor(w * 100 + 1e-6) / 100
+    lo = run[2] + m + w / 2
+    hi = run[3] - m - w / 2
+    cpos = rng.uniform(lo, hi) if hi > lo else lo
+    cpos = min(max(round(cpos, 2), math.ceil((lo - 1e-9) * 100) / 100), math.floor((hi + 1e-9) * 100) / 100)
+    return {"rooms": (a, b), "axis": run[0], "coord": run[1], "lo": cpos - w / 2, "hi": cpos + w / 2,
+            "center_along": cpos, "width": w, "kind": kind, "side_a": run[4]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1429,8 +1483,6 @@ ROOM_TYPE_COLORS = {  # BGR
 def draw_structure(img: np.ndarray, plan: FloorPlan, px) -> None:
     """Draw walls (black; lintels skipped), openings (doors orange, open green) and door
     leaves (brown) into a BGR image; px(x, y) maps world metres to pixel coordinates."""
-    import cv2
-
     for w in plan.walls:
         if w.center[2] - w.half_size[2] > 0.5:  # lintels
             continue
@@ -1462,8 +1514,6 @@ def plan_canvas(plan: FloorPlan, px_per_m: int):
 def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
     """Write a PNG: rooms coloured by type, walls black, doors orange (leaf brown), open
     connections green, lights yellow dots, room labels."""
-    import cv2
-
     img, px = plan_canvas(plan, px_per_m)
 
     for r in plan.rooms:

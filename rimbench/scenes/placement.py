@@ -53,16 +53,18 @@ Assets are summarised (bounds + part boxes) in a module-level cache keyed by
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
 from rimbench.errors import RimbenchError
 from rimbench.scenes.assets import make_asset, num_variants
-from rimbench.scenes.floorplan import FloorPlan, Room
+from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, FloorPlan, Room, draw_structure, plan_canvas
 from rimbench.scenes.priors import GROUPS, PRIORS, kinds_for_room, prior
 
 __all__ = [
@@ -435,8 +437,6 @@ def _edge_cuts(plan: FloorPlan, room: Room, poly: np.ndarray, margin: float, lea
 
 
 def _fill(mask: np.ndarray, quad: np.ndarray, origin: np.ndarray, cell: float, val: int = 1) -> None:
-    import cv2
-
     pts = ((quad - origin) / cell - 0.5) * 16.0
     cv2.fillConvexPoly(mask, np.round(pts).astype(np.int32), int(val), lineType=cv2.LINE_8, shift=4)
 
@@ -1763,8 +1763,6 @@ def unreachable_objects(plan: FloorPlan, objects, config: PlacementConfig = Plac
 # debug drawing
 
 def _kind_color(kind: str) -> tuple[int, int, int]:
-    import hashlib
-
     h = hashlib.sha256(kind.encode()).digest()
     return (40 + h[0] % 170, 40 + h[1] % 170, 40 + h[2] % 170)
 
@@ -1774,10 +1772,6 @@ def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
     open connections green, door clearance zones hatched grey, floor footprints filled with a
     colour per kind (darker outline, a line from the centre to the front), on-wall objects as
     thick bars, on-top objects outlined, labels with kind and instance id."""
-    import cv2
-
-    from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, draw_structure, plan_canvas
-
     img, px = plan_canvas(plan, px_per_m)
 
     def poly(pts):
