@@ -763,6 +763,46 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
     """
     mesh_path, labels_path = Path(mesh_path), Path(labels_path)
     params = params if params is not None else DecompositionParams()
+    ext, mesh_bytes, label_bytes = _read_inputs(mesh_path, labels_path, scene_id)
+    labels = _parse_labels(label_bytes, str(labels_path), ext)
+    parts = _load_parts(mesh_path, ext)
+    # frame: node transforms (done by the loader), up axis, scale
+    rotate = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) if labels.up == "y" else np.eye(3)
+    for part in parts:
+        part.vertices = (part.vertices @ rotate.T) * labels.scale
+    owner = _triangle_owners(parts, labels, mesh_path, labels_path)
+    total_faces = sum(len(p.faces) for p in parts)
+    scene = _Scene(parts, owner)
+    used = scene.building_vertices()
+    if len(scene.building_faces):
+        _check_memory(mesh_path, scene.vertices, scene.building_faces, total_faces, max_memory_gb)
+    wall_height = round(float(max(used[:, 2].max(), 0.5)), 6)
+    if labels.rooms is not None:
+        rooms = labels.rooms
+    else:
+        (x0, y0), (x1, y1) = used[:, :2].min(axis=0), used[:, :2].max(axis=0)
+        rooms = (RoomInfo(0, "room", (_r((x0, y0)), _r((x1, y0)), _r((x1, y1)), _r((x0, y1)))),)
+
+    root = mjcf.RootElement(model=SCENE_NAME)
+    building_boxes = _add_building(root, scene, rooms, wall_height)
+    objects = tuple(_add_instance(root, scene, index, label, rooms, params, labels_path)
+                    for index, label in enumerate(labels.instances))
+    xml = plain_xml(root)
+    # the building's boxes go where root.worldbody.add would have put them: before the lights
+    at = xml.index('\n    <light name="light_0"')
+    xml = xml[:at] + building_boxes + xml[at:]
+    house = House(scene_id or _default_scene_id(mesh_path, mesh_bytes, label_bytes), None, rooms,
+                  objects, xml, dict(root.get_assets()), wall_height, source="import")
+    try:
+        house.model
+    except Exception as exc:  # pragma: no cover - a bug here, or a mesh MuJoCo rejects
+        raise RimbenchError(f"{mesh_path}: the imported scene does not compile in MuJoCo "
+                            f"({_one_line(exc)[:200]})") from None
+    return house
+
+
+def _read_inputs(mesh_path: Path, labels_path: Path, scene_id: str | None) -> tuple[str, bytes, bytes]:
+    """(mesh extension, mesh bytes, labels bytes), with the inputs' errors as RimbenchErrors."""
     ext = mesh_path.suffix.lower()
     if ext not in SUPPORTED_EXTENSIONS:
         raise RimbenchError(f"{mesh_path}: unsupported mesh format {mesh_path.suffix or '(none)'!r}; "
@@ -781,15 +821,12 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
                             f"separated names")
     if not mesh_bytes:
         raise RimbenchError(f"{mesh_path}: empty file")
-    labels = _parse_labels(label_bytes, str(labels_path), ext)
-    parts = _load_parts(mesh_path, ext)
+    return ext, mesh_bytes, label_bytes
 
-    # -- frame: node transforms (done), up axis, scale --------------------------------------
-    rotate = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]) if labels.up == "y" else np.eye(3)
-    for part in parts:
-        part.vertices = (part.vertices @ rotate.T) * labels.scale
 
-    # -- which triangles belong to which instance -------------------------------------------
+def _triangle_owners(parts: list[_Part], labels: _Labels, mesh_path: Path, labels_path: Path
+                     ) -> list[np.ndarray]:
+    """Per part, the index of the instance each triangle belongs to (-1: the building)."""
     offsets = np.cumsum([0] + [len(p.faces) for p in parts])
     total = int(offsets[-1])
     owner = [np.full(len(p.faces), -1, dtype=np.int64) for p in parts]
@@ -816,40 +853,52 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
                 other = labels.instances[int(taken[taken >= 0][0])].id
                 raise RimbenchError(f"{what} shares triangles with instance {other!r}")
             owner[k][faces] = index
+    return owner
 
-    # -- floor ------------------------------------------------------------------------------
-    all_vertices = np.concatenate([p.vertices for p in parts])
-    vertex_offsets = np.cumsum([0] + [len(p.vertices) for p in parts])
-    building_faces = np.concatenate([p.faces[owner[k] < 0] + vertex_offsets[k]
-                                     for k, p in enumerate(parts)])
-    if len(building_faces):
-        floor = _estimate_floor(all_vertices, building_faces)
-    else:
-        floor = float(all_vertices[:, 2].min())
-    for part in parts:
-        part.vertices = part.vertices - np.array([0.0, 0.0, floor])
-    all_vertices = all_vertices - np.array([0.0, 0.0, floor])
 
-    if len(building_faces):
-        used = all_vertices[np.unique(building_faces)]
-        _check_memory(mesh_path, all_vertices, building_faces, total, max_memory_gb)
-    else:
-        used = all_vertices
-    wall_height = round(float(max(used[:, 2].max(), 0.5)), 6)
-    if labels.rooms is not None:
-        rooms = labels.rooms
-    else:
-        (x0, y0), (x1, y1) = used[:, :2].min(axis=0), used[:, :2].max(axis=0)
-        rooms = (RoomInfo(0, "room", (_r((x0, y0)), _r((x1, y0)), _r((x1, y1)), _r((x0, y1)))),)
+class _Scene:
+    """The parts moved so the floor is at z = 0, and their vertices and triangles concatenated."""
 
-    # -- MJCF: building -----------------------------------------------------------------------
-    root = mjcf.RootElement(model=SCENE_NAME)
-    building_pieces = [(p.vertices, p.faces[owner[k] < 0], p.face_rgba[owner[k] < 0])
-                       for k, p in enumerate(parts) if (owner[k] < 0).any()]
-    _add_visuals(root, root.worldbody, "building", building_pieces, np.zeros(3), 0.5 * wall_height)
+    def __init__(self, parts: list[_Part], owner: list[np.ndarray]):
+        self.parts, self.owner = parts, owner
+        vertices = np.concatenate([p.vertices for p in parts])
+        self.vertex_offsets = np.cumsum([0] + [len(p.vertices) for p in parts])
+        self.building_faces = np.concatenate([p.faces[owner[k] < 0] + self.vertex_offsets[k]
+                                              for k, p in enumerate(parts)])
+        if len(self.building_faces):
+            floor = _estimate_floor(vertices, self.building_faces)
+        else:
+            floor = float(vertices[:, 2].min())
+        for part in parts:
+            part.vertices = part.vertices - np.array([0.0, 0.0, floor])
+        self.vertices = vertices - np.array([0.0, 0.0, floor])
+
+    def building_vertices(self) -> np.ndarray:
+        """The building's vertices (all of them when everything is labelled)."""
+        if len(self.building_faces):
+            return self.vertices[np.unique(self.building_faces)]
+        return self.vertices
+
+    def pieces(self, index: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(vertices, faces, face colours) per part of instance index (-1: the building)."""
+        def mine(k):
+            return self.owner[k] < 0 if index < 0 else self.owner[k] == index
+        return [(p.vertices, p.faces[mine(k)], p.face_rgba[mine(k)])
+                for k, p in enumerate(self.parts) if mine(k).any()]
+
+    def instance_faces(self, index: int) -> np.ndarray:
+        """The triangles of instance index, into the concatenated vertices."""
+        return np.concatenate([f + self.vertex_offsets[k] for k, p in enumerate(self.parts)
+                               for f in [p.faces[self.owner[k] == index]] if len(f)])
+
+
+def _add_building(root: mjcf.RootElement, scene: _Scene, rooms, wall_height: float) -> str:
+    """Add the building's visual meshes and one light per room; return its collision boxes
+    as XML (inserted before the lights once the scene is written)."""
+    _add_visuals(root, root.worldbody, "building", scene.pieces(-1), np.zeros(3), 0.5 * wall_height)
     building_boxes = ""
-    if len(building_faces):
-        voxels = _surface_voxels(all_vertices, building_faces, BUILDING_PITCH)
+    if len(scene.building_faces):
+        voxels = _surface_voxels(scene.vertices, scene.building_faces, BUILDING_PITCH)
         if voxels is not None:
             origin, shape, cells = voxels
             runs = _filled_runs(cells, shape, int(round(MAX_FILLED_GAP / BUILDING_PITCH)))
@@ -861,52 +910,37 @@ def import_scene(mesh_path: str | Path, labels_path: str | Path, scene_id: str |
                            pos=[float(centre[0]), float(centre[1]), wall_height - 0.1],
                            dir=[0, 0, -1], diffuse=[0.5, 0.5, 0.48], specular=[0.05, 0.05, 0.05],
                            attenuation=[0.6, 0.08, 0.0], castshadow=False)
+    return building_boxes
 
-    # -- MJCF: instances ----------------------------------------------------------------------
-    objects = []
-    for index, label in enumerate(labels.instances):
-        pieces = [(p.vertices, p.faces[owner[k] == index], p.face_rgba[owner[k] == index])
-                  for k, p in enumerate(parts) if (owner[k] == index).any()]
-        faces = np.concatenate([f + vertex_offsets[k] for k, p in enumerate(parts)
-                                for f in [p.faces[owner[k] == index]] if len(f)])
-        points = all_vertices[np.unique(faces)]
-        bbox_min, bbox_max = points.min(axis=0), points.max(axis=0)
-        footprint, yaw = _footprint(points[:, :2])
-        centre = footprint.mean(axis=0)
-        position = np.array(_r((centre[0], centre[1], bbox_min[2])))
-        prefix = f"obj{index:03d}"
-        body = root.worldbody.add("body", name=prefix, pos=[float(v) for v in position])
-        geoms = _add_visuals(root, body, prefix, pieces, position, None)
-        mesh = _clean_mesh(all_vertices, faces)
-        if mesh is None or not geoms:
-            raise RimbenchError(f"{labels_path}: instance {label.id!r} has too few triangles "
-                                f"to be an object (needs at least 4 vertices)")
-        mesh.apply_translation(-position)
-        for i, piece in enumerate(_instance_collision(mesh, params)):
-            name = f"{prefix}_col{i}"
-            common = dict(group=COLLISION_GROUP, contype=WORLD_CONTYPE,
-                          conaffinity=WORLD_CONAFFINITY, rgba=list(COLLISION_RGBA))
-            if isinstance(piece, trimesh.Trimesh):
-                body.add("geom", name=name, type="mesh", mesh=_mesh_asset(root, name, piece), **common)
-            else:
-                body.add("geom", name=name, type="box", pos=[float(v) for v in piece[0]],
-                         size=[float(v) for v in piece[1]], **common)
-        objects.append(ObjectInstance(
-            instance_id=index, category=label.category, kind=label.id, variant=0,
-            room_id=_room_of(centre, rooms), position=tuple(position), yaw=round(float(yaw), 6),
-            bbox_min=_r(bbox_min), bbox_max=_r(bbox_max),
-            footprint=tuple(_r(p) for p in footprint), geoms=tuple(geoms)))
 
-    xml = plain_xml(root)
-    # the building's boxes go where root.worldbody.add would have put them: before the lights
-    at = xml.index('\n    <light name="light_0"')
-    xml = xml[:at] + building_boxes + xml[at:]
-    assets = dict(root.get_assets())
-    house = House(scene_id or _default_scene_id(mesh_path, mesh_bytes, label_bytes), None, rooms,
-                  tuple(objects), xml, assets, wall_height, source="import")
-    try:
-        house.model
-    except Exception as exc:  # pragma: no cover - a bug here, or a mesh MuJoCo rejects
-        raise RimbenchError(f"{mesh_path}: the imported scene does not compile in MuJoCo "
-                            f"({_one_line(exc)[:200]})") from None
-    return house
+def _add_instance(root: mjcf.RootElement, scene: _Scene, index: int, label: _Label, rooms,
+                  params: DecompositionParams, labels_path: Path) -> ObjectInstance:
+    """A labelled instance as a body (visual meshes and convex collision pieces)."""
+    faces = scene.instance_faces(index)
+    points = scene.vertices[np.unique(faces)]
+    bbox_min, bbox_max = points.min(axis=0), points.max(axis=0)
+    footprint, yaw = _footprint(points[:, :2])
+    centre = footprint.mean(axis=0)
+    position = np.array(_r((centre[0], centre[1], bbox_min[2])))
+    prefix = f"obj{index:03d}"
+    body = root.worldbody.add("body", name=prefix, pos=[float(v) for v in position])
+    geoms = _add_visuals(root, body, prefix, scene.pieces(index), position, None)
+    mesh = _clean_mesh(scene.vertices, faces)
+    if mesh is None or not geoms:
+        raise RimbenchError(f"{labels_path}: instance {label.id!r} has too few triangles "
+                            f"to be an object (needs at least 4 vertices)")
+    mesh.apply_translation(-position)
+    for i, piece in enumerate(_instance_collision(mesh, params)):
+        name = f"{prefix}_col{i}"
+        common = dict(group=COLLISION_GROUP, contype=WORLD_CONTYPE,
+                      conaffinity=WORLD_CONAFFINITY, rgba=list(COLLISION_RGBA))
+        if isinstance(piece, trimesh.Trimesh):
+            body.add("geom", name=name, type="mesh", mesh=_mesh_asset(root, name, piece), **common)
+        else:
+            body.add("geom", name=name, type="box", pos=[float(v) for v in piece[0]],
+                     size=[float(v) for v in piece[1]], **common)
+    return ObjectInstance(
+        instance_id=index, category=label.category, kind=label.id, variant=0,
+        room_id=_room_of(centre, rooms), position=tuple(position), yaw=round(float(yaw), 6),
+        bbox_min=_r(bbox_min), bbox_max=_r(bbox_max),
+        footprint=tuple(_r(p) for p in footprint), geoms=tuple(geoms))

@@ -34,6 +34,8 @@ import cv2
 import mujoco
 import numpy as np
 from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import ConvexHull, QhullError
 
 from rimbench.errors import RimbenchError
@@ -734,9 +736,6 @@ _STENCIL = [
 
 def _field_dijkstra(nav: np.ndarray, origin, res, targets) -> np.ndarray:
     """Fallback without scikit-fmm: 16-connected Dijkstra (worst-direction error ~2.7%)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     ny, nx = nav.shape
     N = ny * nx
     idx = np.arange(N).reshape(ny, nx)
@@ -965,70 +964,93 @@ def draw_topdown(
     drawn as polylines with a circle at the start and a square at the end. Writes a PNG
     when path is given.
     """
-    g = nav.grid
-    p = int(max(1, px_per_cell))
-    ny, nx = g.shape
-    base = np.empty((ny, nx, 3), dtype=np.uint8)
-    base[:] = _C_GREY
-    base[nav.navigable] = _C_NAV
-    base[g.occupied] = _C_OCC
-    img = np.ascontiguousarray(np.repeat(np.repeat(base[::-1], p, axis=0), p, axis=1))
-    H, W = img.shape[:2]
-    scale = p / g.resolution
-
-    def px(xy: Any) -> np.ndarray:
-        a = np.asarray(xy, dtype=float).reshape(-1, 2)
-        u = (a[:, 0] - g.origin[0]) * scale
-        v = H - (a[:, 1] - g.origin[1]) * scale
-        return np.round(np.stack([u, v], -1)).astype(np.int32)
-
-    fs = float(np.clip(min(H, W) / 900.0, 0.35, 0.8))
-    th = max(1, int(round(fs * 2)))
-
-    def text(s: str, org: tuple[int, int], color=(20, 20, 20)) -> None:
-        (tw, tht), _ = cv2.getTextSize(s, cv2.FONT_HERSHEY_SIMPLEX, fs, th)
-        x = int(np.clip(org[0] - tw // 2, 0, max(W - tw, 0)))
-        y = int(np.clip(org[1] + tht // 2, tht, H - 1))
-        cv2.putText(img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th + 2, cv2.LINE_AA)
-        cv2.putText(img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, color, th, cv2.LINE_AA)
-
+    canvas = _TopDownCanvas(nav, int(max(1, px_per_cell)))
     if rooms:
-        overlay = img.copy()
-        for poly, _label, rgb in rooms:
-            cv2.fillPoly(overlay, [px(poly)], tuple(int(v) for v in rgb))
-        tint = cv2.addWeighted(overlay, 0.35, img, 0.65, 0)
-        nav_px = np.repeat(np.repeat(nav.navigable[::-1], p, axis=0), p, axis=1)
-        img[nav_px] = tint[nav_px]  # tint the navigable floor; walls and margins stay as they are
-        for poly, _label, rgb in rooms:
-            cv2.polylines(img, [px(poly)], True, tuple(int(v * 0.6) for v in rgb), 1, cv2.LINE_AA)
+        canvas.tint_rooms(rooms)
     if trajectories:
-        for i, tr in enumerate(trajectories):
-            pts = px(tr["points"])
-            col = tuple(int(v) for v in tr.get("color", _PALETTE[i % len(_PALETTE)]))
-            if len(pts) >= 2:
-                cv2.polylines(img, [pts], False, col, max(2, th), cv2.LINE_AA)
-            if len(pts):
-                rad = max(4, 2 * th + 2)
-                cv2.circle(img, tuple(int(v) for v in pts[0]), rad, col, -1, cv2.LINE_AA)
-                e = pts[-1]
-                cv2.rectangle(img, (int(e[0]) - rad, int(e[1]) - rad), (int(e[0]) + rad, int(e[1]) + rad), col, -1)
-                if tr.get("label"):
-                    text(str(tr["label"]), (int(pts[0][0]), int(pts[0][1]) - 3 * rad), col)
+        for i, trajectory in enumerate(trajectories):
+            canvas.trajectory(trajectory, _PALETTE[i % len(_PALETTE)])
     if objects:
         for i, (xy, label) in enumerate(objects):
-            q = px(xy)[0]
-            col = _PALETTE[i % len(_PALETTE)]
-            rad = max(3, 2 * th + 1)
-            cv2.drawMarker(img, (int(q[0]), int(q[1])), (0, 0, 0), cv2.MARKER_TILTED_CROSS, 3 * rad, th + 2)
-            cv2.drawMarker(img, (int(q[0]), int(q[1])), col, cv2.MARKER_TILTED_CROSS, 3 * rad, th)
-            if label:
-                text(str(label), (int(q[0]), int(q[1]) - 3 * rad), col)
-    if rooms:
+            canvas.marker(xy, label, _PALETTE[i % len(_PALETTE)])
+    if rooms:   # labels last, over everything
         for poly, label, rgb in rooms:
             if label:
                 c = np.asarray(poly, dtype=float).reshape(-1, 2).mean(axis=0)
-                text(str(label), tuple(int(v) for v in px(c)[0]), tuple(int(v * 0.5) for v in rgb))
+                canvas.text(str(label), tuple(int(v) for v in canvas.px(c)[0]), tuple(int(v * 0.5) for v in rgb))
+    img = canvas.img
     if path is not None:
         if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
             raise RimbenchError(f"could not write the top-down map to {path}")
     return img
+
+
+class _TopDownCanvas:
+    """The navigability image of draw_topdown (rows flipped so +y is up) and its pen."""
+
+    def __init__(self, nav: NavigationMesh, px_per_cell: int):
+        g = nav.grid
+        self.nav, self.grid, self.px_per_cell = nav, g, px_per_cell
+        ny, nx = g.shape
+        base = np.empty((ny, nx, 3), dtype=np.uint8)
+        base[:] = _C_GREY
+        base[nav.navigable] = _C_NAV
+        base[g.occupied] = _C_OCC
+        self.img = np.ascontiguousarray(np.repeat(np.repeat(base[::-1], px_per_cell, axis=0), px_per_cell, axis=1))
+        self.H, self.W = self.img.shape[:2]
+        self.scale = px_per_cell / g.resolution
+        self.font_scale = float(np.clip(min(self.H, self.W) / 900.0, 0.35, 0.8))
+        self.thickness = max(1, int(round(self.font_scale * 2)))
+
+    def px(self, xy: Any) -> np.ndarray:
+        """World (x, y) points -> (k, 2) int pixel (u, v)."""
+        a = np.asarray(xy, dtype=float).reshape(-1, 2)
+        u = (a[:, 0] - self.grid.origin[0]) * self.scale
+        v = self.H - (a[:, 1] - self.grid.origin[1]) * self.scale
+        return np.round(np.stack([u, v], -1)).astype(np.int32)
+
+    def text(self, s: str, org: tuple[int, int], color=(20, 20, 20)) -> None:
+        """s centred on org, kept inside the image, on a white halo."""
+        fs, th = self.font_scale, self.thickness
+        (tw, tht), _ = cv2.getTextSize(s, cv2.FONT_HERSHEY_SIMPLEX, fs, th)
+        x = int(np.clip(org[0] - tw // 2, 0, max(self.W - tw, 0)))
+        y = int(np.clip(org[1] + tht // 2, tht, self.H - 1))
+        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th + 2, cv2.LINE_AA)
+        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, color, th, cv2.LINE_AA)
+
+    def tint_rooms(self, rooms) -> None:
+        """Tint the navigable floor of each room (walls and margins stay), then outline it."""
+        p = self.px_per_cell
+        overlay = self.img.copy()
+        for poly, _label, rgb in rooms:
+            cv2.fillPoly(overlay, [self.px(poly)], tuple(int(v) for v in rgb))
+        tint = cv2.addWeighted(overlay, 0.35, self.img, 0.65, 0)
+        nav_px = np.repeat(np.repeat(self.nav.navigable[::-1], p, axis=0), p, axis=1)
+        self.img[nav_px] = tint[nav_px]
+        for poly, _label, rgb in rooms:
+            cv2.polylines(self.img, [self.px(poly)], True, tuple(int(v * 0.6) for v in rgb), 1, cv2.LINE_AA)
+
+    def trajectory(self, trajectory: dict, default_color) -> None:
+        """A polyline with a circle at the start, a square at the end and its label."""
+        th = self.thickness
+        pts = self.px(trajectory["points"])
+        col = tuple(int(v) for v in trajectory.get("color", default_color))
+        if len(pts) >= 2:
+            cv2.polylines(self.img, [pts], False, col, max(2, th), cv2.LINE_AA)
+        if len(pts):
+            rad = max(4, 2 * th + 2)
+            cv2.circle(self.img, tuple(int(v) for v in pts[0]), rad, col, -1, cv2.LINE_AA)
+            e = pts[-1]
+            cv2.rectangle(self.img, (int(e[0]) - rad, int(e[1]) - rad), (int(e[0]) + rad, int(e[1]) + rad), col, -1)
+            if trajectory.get("label"):
+                self.text(str(trajectory["label"]), (int(pts[0][0]), int(pts[0][1]) - 3 * rad), col)
+
+    def marker(self, xy, label: str, col) -> None:
+        """A tilted cross (black halo) with its label above."""
+        th = self.thickness
+        q = self.px(xy)[0]
+        rad = max(3, 2 * th + 1)
+        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), (0, 0, 0), cv2.MARKER_TILTED_CROSS, 3 * rad, th + 2)
+        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), col, cv2.MARKER_TILTED_CROSS, 3 * rad, th)
+        if label:
+            self.text(str(label), (int(q[0]), int(q[1]) - 3 * rad), col)
