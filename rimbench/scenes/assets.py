@@ -36,7 +36,7 @@ from trimesh.transformations import rotation_matrix
 from rimbench.errors import RimbenchError
 from rimbench.scenes.canonical import shipped
 from rimbench.scenes.categories import MP3D_CATEGORIES
-from rimbench.scenes.convex import DecompositionParams, convex_parts
+from rimbench.scenes.convex import BuildTarget, DecompositionParams, convex_parts
 
 RGBA = tuple[float, float, float, float]
 
@@ -255,7 +255,8 @@ class _B:
         self.colliders.append(_hull(pts))
 
 
-def _finish(b: _B, category: str | None, kind: str, variant: int, params: DecompositionParams) -> Asset:
+def _finish(b: _B, category: str | None, kind: str, variant: int, params: DecompositionParams,
+            build: BuildTarget | None) -> Asset:
     lo = np.min([p.mesh.bounds[0] for p in b.parts], axis=0)
     hi = np.max([p.mesh.bounds[1] for p in b.parts], axis=0)
     shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
@@ -281,7 +282,7 @@ def _finish(b: _B, category: str | None, kind: str, variant: int, params: Decomp
             collision.append(trimesh.convex.convex_hull(mesh.vertices))
         else:
             full = t @ p.matrix
-            for piece in convex_parts(p.canon, params):
+            for piece in convex_parts(p.canon, params, build):
                 piece.apply_transform(full)
                 collision.append(piece)
     for c in b.colliders:
@@ -1419,12 +1420,16 @@ def num_variants(kind: str) -> int:
 
 
 def make_asset(category_or_kind: str, variant: int, seed: int = 0,
-               params: DecompositionParams = DecompositionParams()) -> Asset:
-    """Build one asset. Deterministic in (kind, variant, seed)."""
+               params: DecompositionParams = DecompositionParams(),
+               build: BuildTarget | None = None) -> Asset:
+    """Build one asset. Deterministic in (kind, variant, seed).
+
+    build: the decomposition folder being rebuilt (scenes.rebuild), else the shipped and user
+    caches."""
     category, n, fn = _lookup(category_or_kind)
     if isinstance(variant, bool) or not isinstance(variant, (int, np.integer)) or not 0 <= int(variant) < n:
         raise RimbenchError(f"variant {variant!r} out of range for {category_or_kind!r}: expected 0..{n - 1}")
     variant = int(variant)
     b = _B(category_or_kind, variant, int(seed))
     fn(b, variant)
-    return _finish(b, category, category_or_kind, variant, params)
+    return _finish(b, category, category_or_kind, variant, params, build)

@@ -24,15 +24,15 @@ Rewriting the store changes houses: do it only with a new GENERATOR_VERSION.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import io
 import json
-import sys
 import warnings
+from collections.abc import Callable, Iterator
 from importlib import metadata
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import trimesh
@@ -48,7 +48,7 @@ _MAKERS = ("manifold3d", "trimesh", "numpy", "scipy")
 
 Arrays = tuple[np.ndarray, np.ndarray]
 
-# When a dict (rebuild_all), builders run and record their meshes here instead of reading.
+# When a dict (inside recording()), builders run and record their meshes here instead of reading.
 _REBUILD: dict[str, Arrays] | None = None
 
 
@@ -115,17 +115,14 @@ def shipped(builder: Callable[..., trimesh.Trimesh]) -> Callable[..., trimesh.Tr
     return canonical
 
 
-def rebuild_all() -> dict[str, Arrays]:
-    """Every canonical mesh of every asset kind and variant, built with the installed libraries."""
+@contextlib.contextmanager
+def recording() -> Iterator[dict[str, Arrays]]:
+    """While open, canonical builders run with the installed libraries instead of reading the
+    store, and record their meshes in the dict it yields (scenes.rebuild walks the assets)."""
     global _REBUILD
-    from rimbench.scenes import assets
-
     _REBUILD = {}
     try:
-        for kind in assets.asset_kinds():
-            for variant in range(assets.num_variants(kind)):
-                assets.make_asset(kind, variant, seed=0)
-        return dict(sorted(_REBUILD.items()))
+        yield _REBUILD
     finally:
         _REBUILD = None
 
@@ -150,31 +147,9 @@ def write_store(meshes: dict[str, Arrays]) -> None:
     _store.cache_clear()
 
 
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        # through the imported module (not __main__), so the builders see _REBUILD
-        from rimbench.scenes import canonical as module
-
-        meshes = module.rebuild_all()
-        stored = module._store()
-    except ImportError as exc:
-        print(f"rimbench: error: rebuilding canonical meshes needs {exc.name} "
-              f"(pip install 'rimbench[assets]')", file=sys.stderr)
-        return 2
-    except Exception as exc:  # noqa: BLE001 - e.g. a trimesh without the manifold engine
-        print(f"rimbench: error: the installed libraries cannot rebuild the canonical meshes "
-              f"({type(exc).__name__}: {exc})", file=sys.stderr)
-        return 2
-    changed = [k for k, (v, f) in meshes.items()
-               if k not in stored or mesh_digest(v, f) != mesh_digest(*stored[k])]
-    print(f"{len(meshes)} canonical meshes; {len(changed)} differ from the shipped store"
-          + (f": {', '.join(changed)}" if changed else ""))
-    if "--write" in argv:
-        module.write_store(meshes)
-        print(f"wrote {store_paths()[0]}")
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # `python -m rimbench.scenes.canonical [--write]`: the rebuild walks every asset, and assets
+    # imports this module, so it lives in scenes.rebuild (imported only when run as a script)
+    from rimbench.scenes.rebuild import canonical_main
+
+    raise SystemExit(canonical_main())

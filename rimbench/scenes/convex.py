@@ -20,7 +20,7 @@ be read back is treated as a miss: the pieces are recomputed and the user-cache 
 The asset builders (rimbench.scenes.assets) decompose *canonical* part meshes that depend
 only on (kind, variant); a seed's dimension jitter is an affine scale applied afterwards to
 the visual mesh and the pieces alike, so the shipped folder covers every seed.
-``python -m rimbench.scenes.convex`` rebuilds the shipped folder.
+``python -m rimbench.scenes.convex`` rebuilds the shipped folder (scenes.rebuild).
 """
 
 from __future__ import annotations
@@ -28,9 +28,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import sys
-import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -76,9 +74,14 @@ def user_dir() -> Path:
 
 # Memory cache: key -> list of (vertices, faces) arrays. Cleared by clear_memory_cache().
 _MEMORY: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-# When set (by build_shipped_decompositions), lookups use only this folder and write to it.
-_BUILD_TARGET: Path | None = None
-_BUILD_KEYS: set[str] = set()
+
+
+@dataclass
+class BuildTarget:
+    """A folder being rebuilt: lookups read and write only there; keys records what was used."""
+
+    folder: Path
+    keys: set[str] = field(default_factory=set)
 
 
 def clear_memory_cache() -> None:
@@ -132,7 +135,7 @@ def _clean_piece(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 def decompose(mesh: trimesh.Trimesh, params: DecompositionParams = DecompositionParams()) -> list[tuple[np.ndarray, np.ndarray]]:
     """Run CoACD (no caching). Returns (vertices, faces) of each convex piece."""
-    import coacd
+    import coacd  # lazy: only a cache miss needs it, and house builds read the shipped pieces
 
     try:
         coacd.set_log_level("error")
@@ -154,27 +157,24 @@ def decompose(mesh: trimesh.Trimesh, params: DecompositionParams = Decomposition
     return pieces
 
 
-def convex_parts(mesh: trimesh.Trimesh, params: DecompositionParams = DecompositionParams()) -> list[trimesh.Trimesh]:
-    """Convex pieces whose union approximates the solid bounded by mesh (cached)."""
+def convex_parts(mesh: trimesh.Trimesh, params: DecompositionParams = DecompositionParams(),
+                 build: BuildTarget | None = None) -> list[trimesh.Trimesh]:
+    """Convex pieces whose union approximates the solid bounded by mesh (cached).
+
+    build: look up and write only in build.folder (rebuilding the shipped folder), recording
+    the keys used."""
     if len(mesh.faces) == 0:
         return []
     key = cache_key(mesh, params)
+    if build is not None:
+        build.keys.add(key)
     hit = _MEMORY.get(key)
     if hit is not None:
-        if _BUILD_TARGET is not None:
-            _BUILD_KEYS.add(key)
-            target = _BUILD_TARGET / f"{key}.npz"
-            if _load(target) is None:
-                _save(target, hit)
+        if build is not None and _load(build.folder / f"{key}.npz") is None:
+            _save(build.folder / f"{key}.npz", hit)
         return _to_meshes(hit)
 
-    if _BUILD_TARGET is not None:
-        folders = [_BUILD_TARGET]
-        write_dir = _BUILD_TARGET
-        _BUILD_KEYS.add(key)
-    else:
-        folders = [shipped_dir(), user_dir()]
-        write_dir = user_dir()
+    folders = [build.folder] if build is not None else [shipped_dir(), user_dir()]
     for folder in folders:
         arrays = _load(folder / f"{key}.npz")
         if arrays is not None:
@@ -186,70 +186,16 @@ def convex_parts(mesh: trimesh.Trimesh, params: DecompositionParams = Decomposit
         arrays = [whole] if whole is not None else []
     else:
         arrays = decompose(mesh, params)
+    write_dir = build.folder if build is not None else user_dir()
     _save(write_dir / f"{key}.npz", arrays)  # replaces a corrupt file, if any
     _MEMORY[key] = arrays
     return _to_meshes(arrays)
 
 
-def build_shipped_decompositions(
-    folder: str | Path | None = None, prune: bool = True, verbose: bool = False
-) -> dict:
-    """Decompose every non-convex part of every asset variant (seed 0) into the shipped folder.
-
-    Returns a summary: files, bytes, seconds, and per-asset seconds.
-    """
-    global _BUILD_TARGET
-    from rimbench.scenes import assets
-
-    target = Path(folder) if folder is not None else shipped_dir()
-    target.mkdir(parents=True, exist_ok=True)
-    _BUILD_KEYS.clear()
-    clear_memory_cache()
-    per_asset: dict[str, float] = {}
-    t0 = time.perf_counter()
-    _BUILD_TARGET = target
-    try:
-        for kind in assets.asset_kinds():
-            for variant in range(assets.num_variants(kind)):
-                t = time.perf_counter()
-                assets.make_asset(kind, variant, seed=0)
-                per_asset[f"{kind}/{variant}"] = time.perf_counter() - t
-                if verbose:
-                    print(f"{kind}/{variant}: {per_asset[f'{kind}/{variant}']:.2f} s", flush=True)
-    finally:
-        _BUILD_TARGET = None
-    removed = 0
-    if prune:
-        for path in target.iterdir():
-            if path.suffix == ".npz" and path.stem not in _BUILD_KEYS:
-                path.unlink()
-                removed += 1
-            elif path.name.endswith(".tmp"):
-                path.unlink()
-    files = sorted(p for p in target.iterdir() if p.suffix == ".npz")
-    return {
-        "folder": str(target),
-        "files": len(files),
-        "bytes": sum(p.stat().st_size for p in files),
-        "removed": removed,
-        "seconds": time.perf_counter() - t0,
-        "per_asset_seconds": per_asset,
-    }
-
-
-def main(argv: list[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    folder = argv[0] if argv else None
-    # run through the imported module (not __main__) so the asset builders see the build target
-    from rimbench.scenes import convex as module
-
-    summary = module.build_shipped_decompositions(folder, verbose=True)
-    print(
-        f"{summary['files']} decompositions, {summary['bytes'] / 1024:.1f} KiB in {summary['folder']} "
-        f"({summary['seconds']:.1f} s, {summary['removed']} stale removed)"
-    )
-    return 0
-
-
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # `python -m rimbench.scenes.convex` rebuilds the shipped folder; the build walks every
+    # asset, and assets imports this module, so it lives in scenes.rebuild (imported here only
+    # when run as a script, never when imported)
+    from rimbench.scenes.rebuild import decompositions_main
+
+    raise SystemExit(decompositions_main())

@@ -35,6 +35,7 @@ from scipy.sparse.csgraph import dijkstra
 import rimbench  # noqa: F401  (GL backend before mujoco users)
 from rimbench.errors import RimbenchError
 from rimbench.resources import cache_dir
+from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.assets import Asset, make_asset
 from rimbench.scenes.floorplan import MATERIALS, FloorPlan, FloorPlanConfig, generate_floorplan
 from rimbench.scenes.navigability import (NavigationMesh, OccupancyGrid, navigation_mesh,
@@ -53,13 +54,21 @@ CEILING_GROUP = 2            # rendered; hidden in top-down views
 DOOR_RGBA = (0.55, 0.38, 0.22, 1.0)
 
 
+REACH_ROBOTS = ("habitat_agent", "tiago_dual")   # the shipped embodiments houses are built for
+
+
+@functools.cache
+def shipped_reach() -> tuple[tuple[str, float, float], ...]:
+    """(name, radius, height) of each of REACH_ROBOTS, from its embodiment.toml."""
+    return tuple((e.name, e.radius, e.height) for e in map(get_embodiment, REACH_ROBOTS))
+
+
 @dataclass(frozen=True)
 class HouseConfig:
     floorplan: FloorPlanConfig = field(default_factory=FloorPlanConfig)
     placement: PlacementConfig = field(default_factory=PlacementConfig)
     # Embodiments every labelled object must be reachable by: (name, radius, height).
-    reach: tuple[tuple[str, float, float], ...] = (("habitat_agent", 0.18, 0.88),
-                                                   ("tiago_dual", 0.27, 1.10))
+    reach: tuple[tuple[str, float, float], ...] = field(default_factory=lambda: shipped_reach())
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,7 @@ import numpy as np
 from scipy import ndimage
 
 from rimbench.errors import RimbenchError
+from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.assets import make_asset, num_variants
 from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, FloorPlan, Room, draw_structure, plan_canvas
 from rimbench.scenes.priors import GROUPS, PRIORS, kinds_for_room, prior
@@ -79,6 +80,7 @@ __all__ = [
 ]
 
 _SALT = 0x5EED_F00D  # mixed with the seed so placement draws differ from the floor plan's
+PLACEMENT_ROBOT = "tiago_dual"  # the widest shipped embodiment: its radius sizes the reachability check
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,8 @@ class PlacementConfig:
     corners).  ``max_tries``: rejection-sampling tries per object.
     ``middle_margin``: free-standing objects keep their footprint this far from walls.
     ``member_margin``: the same for group members placed relative to their anchor (chairs).
-    ``robot_radius`` / ``front_reach`` / ``cell``: the raster reachability check (a robot
-    centre must get within ``robot_radius + front_reach`` of every floor object's front).
+    ``robot_radius`` (PLACEMENT_ROBOT's embodiment radius) / ``front_reach`` / ``cell``: the raster
+    reachability check (a robot centre must get within ``robot_radius + front_reach`` of every floor object's front).
     ``tall_height`` / ``tall_opening_depth``: furniture taller than ``tall_height`` keeps out
     of a zone ``tall_opening_depth`` deep (0.1 m wider each side) in front of every opening.
     ``wall_object_margin``: on-wall objects keep this far from openings and door leaves.
@@ -111,7 +113,7 @@ class PlacementConfig:
     max_tries: int = 60
     middle_margin: float = 0.6
     member_margin: float = 0.1
-    robot_radius: float = 0.27
+    robot_radius: float = field(default_factory=lambda: get_embodiment(PLACEMENT_ROBOT).radius)
     front_reach: float = 0.5
     cell: float = 0.05
     tall_height: float = 1.0
