@@ -1,10 +1,9 @@
 """Shipped canonical meshes: the furniture's non-convex parts as versioned data.
 
 The bowls, basins, tubs, foliage, clothes piles and bean bags of rimbench.scenes.assets are
-*canonical* meshes that depend only on (kind, variant). Some are manifold booleans, and a
-boolean's triangulation is whatever the installed manifold3d makes of it: manifold3d 4.0
-changed 19 of the 20 val houses. So the meshes are computed once and shipped, as Habitat
-ships its scene datasets, and a house build reads them instead of running a boolean:
+*canonical* meshes that depend only on (kind, variant). Some are manifold booleans, whose
+triangulation changes with the installed manifold3d, so the meshes are computed once and
+shipped, as Habitat ships its scene datasets, and a house build reads them instead:
 
     scenes/assets/canonical.npz    keys (names like "tub(2)"), v<i> float64, f<i> int64
     scenes/assets/canonical.json   format, the library versions that made them, the command,

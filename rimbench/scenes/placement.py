@@ -93,8 +93,9 @@ class PlacementConfig:
     corners).  ``max_tries``: rejection-sampling tries per object.
     ``middle_margin``: free-standing objects keep their footprint this far from walls.
     ``member_margin``: the same for group members placed relative to their anchor (chairs).
-    ``robot_radius`` (PLACEMENT_ROBOT's embodiment radius) / ``front_reach`` / ``cell``: the raster
-    reachability check (a robot centre must get within ``robot_radius + front_reach`` of every floor object's front).
+    ``robot_radius`` (PLACEMENT_ROBOT's embodiment radius) / ``front_reach`` / ``cell``: the
+    raster reachability check (a robot centre must get within ``robot_radius + front_reach``
+    of every floor object's front).
     ``tall_height`` / ``tall_opening_depth``: furniture taller than ``tall_height`` keeps out
     of a zone ``tall_opening_depth`` deep (0.1 m wider each side) in front of every opening.
     ``wall_object_margin``: on-wall objects keep this far from openings and door leaves.

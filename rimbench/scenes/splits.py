@@ -14,6 +14,7 @@ else:  # pragma: no cover
 
 
 def _splits() -> dict:
+    # lazy: house loads MuJoCo and the whole generator, and the CLI lists splits without them
     from rimbench.scenes.house import GENERATOR_VERSION
 
     path = data_path("scenes", "splits.toml")

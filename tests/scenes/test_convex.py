@@ -191,3 +191,25 @@ def test_shipped_decompositions_cover_every_asset_and_seed(monkeypatch):
                 a = assets.make_asset(kind, variant, seed)
                 assert a.collision
     assert _cache_files() == []
+
+
+def test_rebuilding_the_shipped_folder_keeps_its_files_and_prunes_stale_ones(tmp_path, monkeypatch):
+    """The build (scenes.rebuild) finds every piece in a copy of the shipped folder, runs no
+    coacd, and removes a file no asset uses."""
+    import shutil
+
+    from rimbench.scenes.rebuild import build_shipped_decompositions
+
+    def boom(*a, **k):
+        raise AssertionError("coacd ran on a complete folder")
+
+    folder = tmp_path / "coacd"
+    shutil.copytree(convex.shipped_dir(), folder)
+    (folder / ("0" * 64 + ".npz")).write_bytes(b"stale")
+    monkeypatch.setattr(coacd, "run_coacd", boom)
+    try:
+        summary = build_shipped_decompositions(folder)
+    finally:
+        convex.clear_memory_cache()
+    assert summary["removed"] == 1
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in convex.shipped_dir().glob("*.npz"))
