@@ -32,7 +32,9 @@ def measure(kind: str, config: str, steps: int, threads: int, device: str) -> di
     import torch
 
     torch.set_num_threads(threads)
-    from rimbench.policies.models import count_parameters, get_config, make_model
+    from rimbench.policies.checkpoint import count_parameters
+    from rimbench.policies.config import get_config
+    from rimbench.policies.registry import make_model
 
     cfg = get_config(config, max_steps=max(steps, 500))
     before = _rss_mb()

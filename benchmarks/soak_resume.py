@@ -79,7 +79,7 @@ def build_missing_houses(episodes: list) -> None:
     """Build the houses the cache lacks before the soak: a build takes minutes, longer than
     the runner lives between kills, so the runner would never get past it."""
     from rimbench.scenes.house import house_dir
-    from rimbench.tasks.env import house_for_scene
+    from rimbench.scenes.house import house_for_scene
 
     missing = sorted({e.scene_id for e in episodes
                       if not (house_dir(e.scene_id) / "house.json").is_file()})

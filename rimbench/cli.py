@@ -1,4 +1,7 @@
-"""The rimbench command line: thin wrappers that parse options and call one library function."""
+"""The rimbench command line: thin wrappers that parse options and call one library function.
+
+Each command imports the library it calls inside its own body, on purpose: `rimbench --help`
+or `rimbench camera list` must not load MuJoCo, torch and the scene stack (seconds)."""
 
 from __future__ import annotations
 
@@ -167,8 +170,7 @@ def scenes_show(scene, robot_name, views, out, camera):
 
 def _house(scene: str):
     """A house by seed ("7") or by scene id."""
-    from rimbench.scenes.house import load_house
-    from rimbench.tasks.env import house_for_scene
+    from rimbench.scenes.house import house_for_scene, load_house
 
     return load_house(int(scene)) if scene.isdigit() else house_for_scene(scene)
 
@@ -473,6 +475,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 
 
 @main.command("train")
+# the model kinds of rimbench.policies.registry (spelled out: that import costs the CLI's
+# startup a second; tests/test_cli.py checks they agree)
 @click.option("--policy", type=click.Choice(["rim", "gru", "episodic"]), required=True)
 @click.option("--config", "config_name", default="cpu-small", show_default=True,
               help="training config: cpu-small, paper or tiny")

@@ -105,3 +105,12 @@ def test_a_bad_camera_option_is_one_line_before_anything_is_written(tmp_path, op
     lines = result.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rimbench: error: ") and message in lines[0]
     assert not out.exists()
+
+
+def test_train_offers_exactly_the_registered_model_kinds():
+    """cli.py spells the kinds out (the registry import would slow every command's start):
+    they must be the registry's."""
+    from rimbench.policies.registry import model_kinds
+
+    option = next(p for p in main.commands["train"].params if p.name == "policy")
+    assert tuple(option.type.choices) == model_kinds()

@@ -150,12 +150,13 @@ def _assert_numbers(values, n: int) -> None:
 def _load_checkpoint(path: Path):
     from torch import nn
 
-    from rimbench.policies.models import load_checkpoint, model_kinds, read_checkpoint_meta
+    from rimbench.policies.checkpoint import load_checkpoint, read_checkpoint_meta
+    from rimbench.policies.registry import model_class, model_kinds
 
     meta = read_checkpoint_meta(path)
     assert isinstance(meta, dict) and meta["kind"] in model_kinds()
     model = load_checkpoint(path)
-    assert isinstance(model, nn.Module) and type(model) is model_kinds()[meta["kind"]]
+    assert isinstance(model, nn.Module) and type(model) is model_class(meta["kind"])
 
 
 def _load_encoder(path: Path):
@@ -172,7 +173,8 @@ def _load_encoder(path: Path):
 
 
 def _load_results(path: Path):
-    from rimbench.tasks.evaluation import METRIC_KEYS, read_episode_results
+    from rimbench.tasks.metrics import DEFAULT_KEYS as METRIC_KEYS
+    from rimbench.tasks.results import read_episode_results
 
     records = read_episode_results(path)
     for record in records:
@@ -194,10 +196,12 @@ def make_sources(root: Path) -> list[tuple[str, str, Path, object]]:
     """(name, reader, original file, variants) of every fuzzed file; variants(rng, data)
     yields (label, damaged bytes)."""
     from rimbench.policies.encoders import shipped_path
-    from rimbench.policies.models import CONFIGS, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import save_checkpoint
+    from rimbench.policies.config import CONFIGS
+    from rimbench.policies.registry import make_model
     from rimbench.resources import data_path
     from rimbench.tasks.episodes import EpisodeSet
-    from rimbench.tasks.evaluation import _ResultWriter
+    from rimbench.tasks.results import ResultWriter as _ResultWriter
 
     shipped_episodes = data_path("tasks", "episodes", "objectnav-habitat", "val.json.gz")
     # a small split in the same format: 6 episodes, 2 view points per goal (a fast load)

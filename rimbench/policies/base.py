@@ -125,7 +125,7 @@ def _camera_placement(camera: CameraSpec, embodiment: Embodiment) -> tuple[float
 
 def policy_seed(run_seed: int, episode_id: str) -> int:
     """An episode's policy seed: a stable 32-bit hash of (run seed, episode id), a stream
-    apart from the env's reset seed (rimbench.tasks.evaluation.episode_seed)."""
+    apart from the env's reset seed (rimbench.tasks.runners.episode_seed)."""
     digest = hashlib.sha256(f"{int(run_seed)}/{episode_id}/policy".encode()).digest()
     return int.from_bytes(digest[:4], "little")
 

@@ -182,8 +182,8 @@ class SmallCNNConfig:
     def __post_init__(self):
         n = len(self.kernels)
         if not (len(self.strides) == len(self.rgb_channels) == len(self.depth_channels) == n) or n < 1:
-            raise RimbenchError(f"small-CNN config: kernels, strides, rgb_channels and "
-                                f"depth_channels need the same non-zero length")
+            raise RimbenchError("small-CNN config: kernels, strides, rgb_channels and "
+                                "depth_channels need the same non-zero length")
         if self.norm not in ("batch", "group"):
             raise RimbenchError(f"small-CNN config: norm={self.norm!r}, expected 'batch' or 'group'")
         for c in (*self.rgb_channels, *self.depth_channels, self.rgb_dim, self.depth_dim):

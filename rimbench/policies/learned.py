@@ -24,20 +24,25 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
+import torch
 
 from rimbench.errors import RimbenchError
 from rimbench.io import file_sha256
 from rimbench.policies.base import Policy, PolicyContext
+from rimbench.policies.checkpoint import load_checkpoint
+from rimbench.policies.encoders import load_encoder
+from rimbench.policies.inference import (CollisionMask, LidarGuard, assign_state, extend_state,
+                                         select_state)
 from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
+from rimbench.tasks.benchmark import DEFAULT_BENCHMARK
+from rimbench.tasks.targets import semantic_targets
 
 
 def shipped_checkpoint(name: str, benchmark: str = ""):
     """The default checkpoint NAME (e.g. 'rim-cpu-small') of a benchmark: the default
     benchmark's in baselines/checkpoints/, another's in baselines/checkpoints/BENCHMARK/
     (checkpoints are trained for one robot and camera; another benchmark's would run blind)."""
-    from rimbench.tasks.benchmark import DEFAULT_BENCHMARK
-
     if benchmark and benchmark != DEFAULT_BENCHMARK:
         return data_path("baselines", "checkpoints", benchmark, f"{name}.safetensors")
     return data_path("baselines", "checkpoints", f"{name}.safetensors")
@@ -97,9 +102,6 @@ class LearnedPolicy(Policy):
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float = 0.5, own_stop: bool = True,
                  stop_threshold: float = 0.0, stop_gate: float = 0.0):
-        import torch
-
-        from rimbench.policies.inference import CollisionMask, LidarGuard
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
@@ -132,8 +134,6 @@ class LearnedPolicy(Policy):
 
     def _load(self, context: PolicyContext, checkpoint: str | None, encoder: str | None) -> None:
         """The model and its frozen encoder, checked against each other and the benchmark."""
-        from rimbench.policies.checkpoint import load_checkpoint
-        from rimbench.policies.encoders import load_encoder
 
         path = checkpoint or shipped_checkpoint(f"{self.kind}-cpu-small", context.benchmark)
         if checkpoint is None and not path.is_file():
@@ -183,7 +183,6 @@ class LearnedPolicy(Policy):
 
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""
-        from rimbench.policies.inference import extend_state
 
         self.num_envs = max(self.num_envs, batch)
         self.slots.grow(self.num_envs)
@@ -202,9 +201,6 @@ class LearnedPolicy(Policy):
         self.slots.reset(index, int(objectgoal))
 
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
-        import torch
-
-        from rimbench.policies.inference import CollisionMask, assign_state, select_state
 
         gps = np.asarray(observations["gps"], np.float32).reshape(-1, 2)
         compass = np.asarray(observations["compass"], np.float32).reshape(-1, 1)
@@ -248,8 +244,6 @@ class LearnedPolicy(Policy):
     def _step_inputs(self, observations: dict, idx: np.ndarray, gps: np.ndarray,
                      compass: np.ndarray) -> dict:
         """The model's step inputs (PolicyNet.step) for slots idx."""
-        import torch
-
         rgb, depth = self.encoder.encode(np.asarray(observations["rgb"])[idx],
                                          np.asarray(observations["depth"], np.float32)[idx])
         obs_t = {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
@@ -258,8 +252,6 @@ class LearnedPolicy(Policy):
                  "step": torch.from_numpy(self.slots.step_index[idx]),
                  "objectgoal": torch.from_numpy(self.slots.goal[idx])}
         if self.ground_truth_goal:
-            from rimbench.training.targets import semantic_targets
-
             if "semantic" not in observations:
                 raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "
                                     "make the env with semantic=True")
@@ -279,8 +271,6 @@ class LearnedPolicy(Policy):
     def _withheld(self, logits, goal_seen: bool = True) -> frozenset[int]:
         """The actions not to take from these logits: the withheld stop (own_stop=False), a
         stop below the stop threshold, or a stop the gate refuses (goal not detected)."""
-        import torch
-
         stop = int(Action.STOP)
         if stop in self.withheld:
             return self.withheld

@@ -554,3 +554,17 @@ def load_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
     house = generate_house(seed, config)
     save_house(house, directory)
     return house
+
+
+def house_for_scene(scene_id: str) -> House:
+    """The house an episode names: procedural houses by seed, imported ones from the cache."""
+    prefix = f"rimbench-v{GENERATOR_VERSION}/house_"
+    if scene_id.startswith(prefix):
+        seed = int(scene_id[len(prefix):])
+        if scene_id_for_seed(seed) == scene_id:
+            return load_house(seed)
+    directory = house_dir(scene_id)
+    if (directory / "house.json").is_file():
+        return read_house(directory)
+    raise RimbenchError(f"unknown scene '{scene_id}' (not a procedural house of generator "
+                        f"version {GENERATOR_VERSION}, and not imported into {cache_dir() / 'houses'})")

@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 import rimbench
 from rimbench.errors import RimbenchError
-from rimbench.scenes.house import House, load_house
+from rimbench.scenes.house import House, house_for_scene
 from rimbench.scenes.navigability import GeodesicField, segment_is_navigable
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
@@ -61,23 +61,6 @@ def load_episode_set(benchmark: Benchmark, split: str, episodes=None) -> Episode
                             f"generate them with `rimbench episodes generate --benchmark "
                             f"{benchmark.name} --split {split} --out FILE` and pass episodes=FILE")
     return EpisodeSet.load(path)
-
-
-def house_for_scene(scene_id: str) -> House:
-    """The house an episode names: procedural houses by seed, imported ones from the cache."""
-    from rimbench.resources import cache_dir
-    from rimbench.scenes.house import GENERATOR_VERSION, house_dir, read_house, scene_id_for_seed
-
-    prefix = f"rimbench-v{GENERATOR_VERSION}/house_"
-    if scene_id.startswith(prefix):
-        seed = int(scene_id[len(prefix):])
-        if scene_id_for_seed(seed) == scene_id:
-            return load_house(seed)
-    directory = house_dir(scene_id)
-    if (directory / "house.json").is_file():
-        return read_house(directory)
-    raise RimbenchError(f"unknown scene '{scene_id}' (not a procedural house of generator "
-                        f"version {GENERATOR_VERSION}, and not imported into {cache_dir() / 'houses'})")
 
 
 def geom_category_map(house: House, model, categories) -> np.ndarray:

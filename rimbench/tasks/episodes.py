@@ -27,7 +27,7 @@ from tqdm import tqdm
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes
 from rimbench.robots.embodiment import get_embodiment
-from rimbench.scenes.house import House, generate_house, load_house, view_region
+from rimbench.scenes.house import House, generate_house, house_for_scene, load_house, view_region
 from rimbench.scenes.navigability import GeodesicField, NavigationMesh
 from rimbench.scenes.splits import split_seeds
 
@@ -348,7 +348,6 @@ def generate_episode_set(benchmark, split: str, seeds=None, per_house: int | Non
     `seeds` may also name scenes by id (an imported scan, `import/NAME-HASH`): its sampling
     seed is then a stable hash of the id, so an imported scene becomes an episode set too.
     """
-    from rimbench.tasks.env import house_for_scene   # env imports this module: lazy
 
     embodiment = get_embodiment(benchmark.robot)
     camera = benchmark.camera()

@@ -17,23 +17,19 @@ from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable
 from rimbench.policies.base import PolicyContext, make_policy, policy_class
 from rimbench.robots.embodiment import get_embodiment
+from rimbench.scenes.house import house_for_scene
 from rimbench.sim.views import trajectory_figure, write_png
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
-from rimbench.tasks.env import house_for_scene, load_episode_set
+from rimbench.tasks.env import load_episode_set
 from rimbench.tasks.episodes import Episode, EpisodeSet
-from rimbench.tasks.metrics import DEFAULT_KEYS
-from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, SUMMARY_MD,
-                                    ResultWriter, read_episode_results, read_json, safe_name)
-from rimbench.tasks.runners import EnvSpec, EpisodeVideos, episode_seed, run_episodes
+from rimbench.tasks.results import (EPISODES_FILE, SUMMARY_JSON, SUMMARY_MD, read_episode_results,
+                                    safe_name)
+from rimbench.tasks.runners import EnvSpec, EpisodeVideos, run_episodes
 from rimbench.tasks.runs import (DirectoryLock, check_out, default_out, new_run_info,
                                  record_policy)
 from rimbench.tasks.summary import summarize, summary_markdown
 
-# evaluate, and the names importers took from this module before it was split
-__all__ = ["evaluate", "EPISODES_FILE", "RUN_FILE", "SUMMARY_JSON", "SUMMARY_MD", "METRIC_KEYS",
-           "episode_seed", "read_episode_results", "read_json", "summarize", "summary_markdown"]
-METRIC_KEYS = DEFAULT_KEYS
-_ResultWriter, _DirectoryLock = ResultWriter, DirectoryLock
+__all__ = ["evaluate"]
 
 
 def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split: str = "val",

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable
+from rimbench.policies.registry import model_kinds
 from rimbench.tasks.metrics import headline_measures
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
                                     read_json)
@@ -146,7 +147,7 @@ def _weights(summary: dict) -> str:
     weights = summary.get("weights")
     if not weights:
         kwargs = summary.get("policy_kwargs") or {}
-        learned = "checkpoint" in kwargs or summary.get("policy") in ("rim", "gru", "episodic")
+        learned = "checkpoint" in kwargs or summary.get("policy") in model_kinds()
         return "unrecorded" if learned else "-"
     return (f"{str(weights.get('checkpoint_sha256', ''))[:12]}"
             f"/{str(weights.get('encoder_fingerprint', ''))[:8]}")

@@ -46,10 +46,12 @@ import torch
 from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
-from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
-from rimbench.policies.base import PolicyContext
+from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable, file_sha256
+from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
+from rimbench.policies.losses import inflection_coefficient
 from rimbench.resources import source_revision
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.house import load_house, scene_id_for_seed
@@ -60,7 +62,7 @@ from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.env import ObjectNavEnv
 from rimbench.tasks.episodes import generate_episode_set
 from rimbench.training.experts import make_expert, run_expert_episode
-from rimbench.training.targets import egocentric_map, semantic_targets
+from rimbench.tasks.targets import egocentric_map, semantic_targets
 
 FORMAT = "rimbench-demos-1"
 MANIFEST = "manifest.json"
@@ -244,9 +246,6 @@ class _Learner:
     """A learned policy driving one env for a DAgger collection (batch slot 0)."""
 
     def __init__(self, checkpoint: str, context):
-        from rimbench.policies.base import make_policy
-        from rimbench.policies.checkpoint import read_checkpoint_meta
-
         kind = read_checkpoint_meta(checkpoint)["kind"]
         self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
 
@@ -355,9 +354,6 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     _check_collect_options(episodes, per_house, workers, perturb, expert_share, learner, skip_houses)
     learner_sha256 = ""
     if learner:
-        from rimbench.io import file_sha256
-        from rimbench.policies.checkpoint import read_checkpoint_meta
-
         read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
         learner_sha256 = file_sha256(learner)
     get_benchmark(benchmark)
@@ -622,7 +618,6 @@ class DemoSet:
 
     def stats(self) -> dict:
         """Counts, success, path statistics and the inflection coefficient of the set."""
-        from rimbench.policies.losses import inflection_coefficient
 
         eps = self.episodes
         steps = sum(len(e) for e in eps)

@@ -35,7 +35,7 @@ from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
 from rimbench.tasks.env import geom_category_map
-from rimbench.training.targets import PRESENCE_FRACTION, semantic_targets
+from rimbench.tasks.targets import PRESENCE_FRACTION, semantic_targets
 
 TILT_PROB = 1 / 3               # share of frames looking one tilt step up or down
 NEAR_PROB = 0.3                 # share of frames in an object's view region, facing it
@@ -274,7 +274,7 @@ def collect_frames(benchmark="objectnav-tiago", seeds=None, frames_per_house: in
     benchmark: a name, a TOML path or a Benchmark (robot + camera). seeds: house seeds (an
     int n: the first n train houses; None: the first 20). camera: CameraSpec field
     overrides (e.g. {"width": 80, "height": 60}) or a CameraSpec. Poses of a house depend
-    only on (rng_seed, house seed). Targets per frame (rimbench.training.targets, shared
+    only on (rng_seed, house seed). Targets per frame (rimbench.tasks.targets, shared
     with the demonstrations): `area` the pixel fraction of each category, `presence` area
     >= PRESENCE_FRACTION, and `near`: present, and the camera stands in the view region
     of one of its instances (navigable cells within 1 m of its footprint).

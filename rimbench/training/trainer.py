@@ -16,7 +16,7 @@
   `trainer.safetensors` (optimiser + schedule + epoch, for `resume=True`), `log.csv`,
   TensorBoard events under `tb/`, `train.json` (command, data size, git revision, config).
   One torch thread unless `threads` says otherwise (see `train`).
-  Checkpoints are tensors + JSON (rimbench.policies.models.save_checkpoint): loading never
+  Checkpoints are tensors + JSON (rimbench.policies.checkpoint.save_checkpoint): loading never
   unpickles.
 
 Configs (`TRAIN_CONFIGS`) pair a ModelConfig name with optimisation settings: "paper" (the
@@ -42,13 +42,21 @@ from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable
+from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+from rimbench.policies.config import ModelConfig, get_config
+from rimbench.policies.layers import detach_state
+from rimbench.policies.losses import episode_weighted_mean, inflection_weights
+from rimbench.policies.registry import make_model, model_kinds
 from rimbench.resources import source_revision
+from rimbench.tasks.actions import Action
 from rimbench.training.demos import DemoSet
+
+STOP = int(Action.STOP)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    model: str = "paper"              # ModelConfig name (rimbench.policies.models.CONFIGS)
+    model: str = "paper"              # ModelConfig name (rimbench.policies.config.CONFIGS)
     epochs: int = 25
     batch: int = 32                   # episodes per batch
     window: int = 200                 # TBPTT window (steps)
@@ -112,7 +120,6 @@ BLIND_MODES = ("keep", "mask", "drop")
 
 def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
                        blind: str = "keep") -> list[Sequence]:
-    from rimbench.policies.losses import inflection_weights
 
     if blind not in BLIND_MODES:
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
@@ -210,9 +217,6 @@ def _swap_pass(model, batch: dict, out: dict, other: torch.Tensor, state):
     stop, steps whose argmax changed, the carried state). The loss is -log(1 - p(stop)) at
     the demos' stop steps, weighted and normalised as L_AP, so that at goal_swap = 1 the
     swapped stop counts as much as the real one."""
-    from rimbench.policies.layers import detach_state
-    from rimbench.policies.losses import episode_weighted_mean
-    from rimbench.policies.models import STOP
 
     out_swap = model.forward_window(dict(batch, objectgoal=other), state, aux=False)
     at_stop = (batch["action"] == STOP) & batch["mask"]
@@ -241,8 +245,6 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
     ignores the goal), "swap_changed" the steps where its argmax differs from the true
     goal's, and `goal_swap` > 0 weighs its loss (the "goal_swap" sum) into the total.
     """
-    from rimbench.policies.layers import detach_state
-    from rimbench.policies.models import STOP
 
     if goal_swap > 0 and swap_rng is None:
         raise RimbenchError("run_batch: goal_swap needs swap_rng to draw the swapped goals")
@@ -421,8 +423,6 @@ def export_checkpoint(source, target) -> Path:
     """The checkpoint that ships: the inference model only (RIM's auxiliary heads are training
     losses; the 2 x 48 x 48 map head alone is most of a cpu-small RIM) in float16 (loading
     casts back). The training config stays in the metadata as extra["trained_config"]."""
-    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
-    from rimbench.policies.registry import make_model
 
     trained = load_checkpoint(source)
     config = dataclasses.replace(trained.config, aux_visual=False, aux_map=False, aux_semantic=False)
@@ -520,9 +520,6 @@ def train(policy: str, demos, out, config: str | TrainConfig = "cpu-small", mode
           resume: bool = False, command: str | None = None, progress: bool = True, threads: int | None = None,
           **train_overrides) -> Path:
     """Train `policy` (rim, gru, episodic) on a DemoSet (or its folder); -> best checkpoint path."""
-    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
-    from rimbench.policies.config import ModelConfig, get_config
-    from rimbench.policies.registry import make_model, model_kinds
 
     if policy not in model_kinds():
         raise RimbenchError(f"unknown model {policy!r}; expected one of {', '.join(model_kinds())}")

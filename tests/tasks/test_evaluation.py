@@ -18,7 +18,8 @@ from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.episodes import EpisodeSet, generate_episode_set
-from rimbench.tasks.evaluation import evaluate, read_episode_results
+from rimbench.tasks.evaluation import evaluate
+from rimbench.tasks.results import read_episode_results
 from rimbench.tasks.metrics import DEFAULT_KEYS
 
 from rimbench.policies.base import Policy
@@ -223,7 +224,7 @@ def test_foreign_out_dir_is_refused(setup, full_run):
         if field == "benchmark":
             assert message == f"{out} holds objectnav-tiago results; use another --out"
     # a second run into a directory another run is writing to
-    from rimbench.tasks.evaluation import _DirectoryLock
+    from rimbench.tasks.runs import DirectoryLock as _DirectoryLock
 
     with _DirectoryLock(full_out):
         with pytest.raises(RimbenchError, match="in use by another evaluation run"):

@@ -20,7 +20,7 @@ import pytest
 from rimbench.resources import data_path
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.episodes import generate_episode_set
-from rimbench.tasks.evaluation import read_episode_results
+from rimbench.tasks.results import read_episode_results
 from rimbench.tasks.metrics import DEFAULT_KEYS
 
 MAX_STEPS = 40
@@ -30,7 +30,9 @@ POLICIES = ("random", "fbe", "oracle", *LEARNED)
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    from rimbench.policies.models import CONFIGS, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import save_checkpoint
+    from rimbench.policies.config import CONFIGS
+    from rimbench.policies.registry import make_model
 
     root = tmp_path_factory.mktemp("reproducibility")
     toml = data_path("tasks", "objectnav-habitat.toml").read_text()
@@ -134,7 +136,9 @@ def test_runs_identify_checkpoints_by_content(setup, tmp_path):
 
     from rimbench.errors import RimbenchError
     from rimbench.io import file_sha256
-    from rimbench.policies.models import CONFIGS, make_model, save_checkpoint
+    from rimbench.policies.checkpoint import save_checkpoint
+    from rimbench.policies.config import CONFIGS
+    from rimbench.policies.registry import make_model
     from rimbench.tasks.evaluation import evaluate
     from rimbench.tasks.leaderboard import leaderboard
 

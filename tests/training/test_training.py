@@ -17,7 +17,7 @@ from rimbench.errors import RimbenchError
 from rimbench.policies.encoders import SmallCNNConfig, SmallCNNEncoder
 from rimbench.tasks.actions import Action
 from rimbench.training.demos import DemoSet, collect_demos, refeature_demos
-from rimbench.training.targets import egocentric_map, semantic_targets
+from rimbench.tasks.targets import egocentric_map, semantic_targets
 from rimbench.training.trainer import get_train_config, train
 
 BENCH = "objectnav-habitat"

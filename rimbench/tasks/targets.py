@@ -1,4 +1,5 @@
-"""Per-frame training targets shared by encoder pretraining and demonstrations.
+"""Per-frame ground-truth targets, computed from an observation and the agent's pose: shared
+by encoder pretraining, demonstrations and the privileged (ground-truth) goal detector.
 
 - `semantic_targets`: per-category presence and pixel fraction of one semantic frame (the
   reference card's semantic-prediction targets).
