@@ -37,6 +37,7 @@ def test_bad_seed_is_one_line():
         generate_house(-3)
 
 
+@pytest.mark.slow
 def test_every_room_and_labelled_object_of_the_val_split_is_reachable_by_both_robots():
     categories = set()
     for seed in split_seeds("val"):

@@ -276,6 +276,7 @@ def test_groups_are_arranged():
     assert seen["dining"] and seen["tv_lounge"] and seen["bedside"] and seen["desk"]
 
 
+@pytest.mark.slow
 def test_all_categories_appear():
     counts = Counter()
     nobj = []

@@ -91,6 +91,7 @@ def kill_at_random_moment(args, results: Path, rng: np.random.Generator) -> None
     proc.wait()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", POLICIES)
 def test_same_records_with_workers_and_across_a_kill(setup, policy):
     root, learned = setup["root"], policy in LEARNED

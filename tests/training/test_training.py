@@ -184,6 +184,7 @@ def test_demo_set_errors(tmp_path):
 
 # ----------------------------------------------------------------------------- trainer
 
+@pytest.mark.slow
 def test_tiny_rim_overfits_the_demos(demo_dir, tmp_path):
     best = train("rim", demo_dir, tmp_path / "rim", config="tiny", progress=False, epochs=80,
                  model_overrides={"dropout": 0.0})
@@ -671,6 +672,7 @@ def test_blind_handovers_are_found_from_the_frames_and_masked_or_dropped(demo_di
         training_sequences(demos, coefficient, 6, with_map=False, blind="hide")
 
 
+@pytest.mark.slow
 def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpoints, encoder_file,
                                                                tmp_path):
     from rimbench.training.trainer import training_sequences
