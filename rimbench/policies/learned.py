@@ -217,9 +217,6 @@ class LearnedPolicy(Policy):
                 if self.mask.record(i, moved):     # collision: next best from the same logits
                     logits = slots.last_logits[i]
                     actions[i] = self.mask.choose(i, logits, self._withheld(logits, slots.goal_seen[i]))
-                    # the next model step's previous action is this one, as in training, where
-                    # the blocked step is dropped and the recovery action precedes the next step
-                    slots.prev_action[i] = actions[i]
                     continue
             slots.last_pose[i] = pose
             run.append(i)

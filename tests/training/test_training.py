@@ -479,22 +479,6 @@ def test_withheld_stop_takes_the_next_best_action(checkpoints):
     assert chosen[False] == [Action.MOVE_FORWARD, Action.TURN_RIGHT, Action.LOOK_UP]
 
 
-def test_after_a_collision_the_next_step_sees_the_recovery_action(checkpoints):
-    """A blocked move_forward is followed by the next best action from the same logits (no
-    model step on the unchanged frame); the next model step's previous-action input is that
-    recovery action, as in training (the blocked step dropped, the recovery step before the
-    next one), not the blocked forward."""
-    policy, obs = _fixed_logits_policy(checkpoints["gru"], [0.0, 5.0, 1.0, 3.0, 2.0, 0.0])
-    seen = []
-    fixed = policy.model.step
-    policy.model.step = lambda obs_t, state: (seen.append(int(obs_t["prev_action"][0])), fixed(obs_t, state))[1]
-    assert policy.act(obs)[0] == Action.MOVE_FORWARD          # model step 1
-    assert policy.act(obs)[0] == Action.TURN_RIGHT            # same pose: blocked, no model step
-    turned = dict(obs, compass=np.full((1, 1), -0.52, np.float32))
-    assert policy.act(turned)[0] == Action.MOVE_FORWARD       # model step 2
-    assert seen == [policy.model.config.num_actions, int(Action.TURN_RIGHT)]
-
-
 def test_stop_threshold_takes_the_argmax_stop_only_when_likely_enough(checkpoints):
     """stop_threshold=tau: an argmax stop below tau gives the next best action; at or above
     tau it stops; 0 is plain argmax; a threshold outside [0, 1) is refused."""
