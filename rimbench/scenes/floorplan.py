@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -1468,67 +1467,3 @@ def generate_floorplan(seed: int, config: FloorPlanConfig = FloorPlanConfig()) -
     return FloorPlan(seed=int(seed), rooms=tuple(rooms), openings=tuple(ops), walls=tuple(walls),
                      lights=tuple(lights), wall_height=H, wall_thickness=cfg.wall_thickness,
                      door_clearance=cfg.door_clearance, spec=tuple(types))
-
-
-# ---------------------------------------------------------------------------------------------
-# debug drawing
-
-ROOM_TYPE_COLORS = {  # BGR
-    "living_room": (150, 200, 240), "kitchen": (140, 230, 200), "dining_room": (190, 220, 150),
-    "bedroom": (230, 190, 170), "bathroom": (240, 230, 140), "office": (200, 170, 220),
-    "gym": (170, 170, 170), "corridor": (215, 215, 215),
-}
-
-
-def draw_structure(img: np.ndarray, plan: FloorPlan, px) -> None:
-    """Draw walls (black; lintels skipped), openings (doors orange, open green) and door
-    leaves (brown) into a BGR image; px(x, y) maps world metres to pixel coordinates."""
-    for w in plan.walls:
-        if w.center[2] - w.half_size[2] > 0.5:  # lintels
-            continue
-        cx, cy, _ = w.center
-        hx, hy, _ = w.half_size
-        cv2.rectangle(img, px(cx - hx, cy + hy), px(cx + hx, cy - hy), (0, 0, 0), -1)
-    for o in plan.openings:
-        (ax, ay), (bx, by) = o.clear_rect(o.width, plan.wall_thickness)
-        col = (0, 140, 255) if o.kind == "door" else (0, 180, 0)
-        cv2.rectangle(img, px(ax, by), px(bx, ay), col, -1)
-        if o.leaf_center is not None:
-            (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
-            cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
-
-
-def plan_canvas(plan: FloorPlan, px_per_m: int):
-    """A white BGR image over the plan's bounds (0.5 m margin) and px(x, y) -> pixel."""
-    (x0, y0), (x1, y1) = plan.bounds()
-    pad = 0.5
-    W = int(math.ceil((x1 - x0 + 2 * pad) * px_per_m))
-    Hh = int(math.ceil((y1 - y0 + 2 * pad) * px_per_m))
-    img = np.full((Hh, W, 3), 255, np.uint8)
-
-    def px(x, y):
-        return (int(round((x - x0 + pad) * px_per_m)), int(round((y1 + pad - y) * px_per_m)))
-    return img, px
-
-
-def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
-    """Write a PNG: rooms coloured by type, walls black, doors orange (leaf brown), open
-    connections green, lights yellow dots, room labels."""
-    img, px = plan_canvas(plan, px_per_m)
-
-    for r in plan.rooms:
-        pts = np.array([px(x, y) for x, y in r.polygon], np.int32)
-        cv2.fillPoly(img, [pts], ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200)))
-    draw_structure(img, plan, px)
-    for li in plan.lights:
-        cv2.circle(img, px(li.position[0], li.position[1]), max(2, px_per_m // 10), (0, 220, 255), -1)
-    for r in plan.rooms:
-        rect = max(r.rects, key=lambda q: (q[2] - q[0]) * (q[3] - q[1]))
-        cx, cy = (rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2
-        label = f"{r.room_id}:{r.room_type.replace('_room', '')} {r.area:.0f}m2"
-        scale = px_per_m / 100.0
-        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        p = px(cx, cy)
-        cv2.putText(img, label, (p[0] - tw // 2, p[1] + th // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (40, 40, 40), 1,
-                    cv2.LINE_AA)
-    cv2.imwrite(str(path), img)

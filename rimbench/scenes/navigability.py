@@ -15,7 +15,7 @@ Pipeline (what habitat-sim's navmesh gives its users, on a 2D grid):
    set of target points (fast marching, second order, via scikit-fmm; a 16-connected
    Dijkstra fallback when scikit-fmm is not installed), and shortest paths by steepest
    descent on that field followed by line-of-sight string pulling.
-4. `draw_topdown` renders a top-down map (+y up) with rooms, objects and trajectories.
+4. The top-down map of a navigation mesh is drawn by `rimbench.sim.views.draw_topdown`.
 
 Grid conventions: ``occupied[row, col]``, row = y index, col = x index; cell [0, 0] has its
 lower-left corner at ``origin``; cell centres are at ``origin + (col + 0.5, row + 0.5) * res``.
@@ -25,12 +25,11 @@ All positions are world (x, y) in metres.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
 
-import cv2
 import mujoco
 import numpy as np
 from scipy import ndimage
@@ -52,7 +51,6 @@ __all__ = [
     "occupancy_from_model",
     "navigation_mesh",
     "geodesic_distance",
-    "draw_topdown",
     "segment_is_navigable",
     "path_length",
 ]
@@ -932,125 +930,3 @@ class GeodesicField:
 def geodesic_distance(nav: NavigationMesh, a_xy: Any, b_xy: Any) -> float:
     """Geodesic distance (m) from point a to point b inside nav (inf when unreachable)."""
     return float(GeodesicField(nav, np.asarray(b_xy, dtype=float).reshape(1, 2)).distance_at(np.asarray(a_xy, float).reshape(2)))
-
-
-# ======================================================================================
-# Top-down map
-# ======================================================================================
-
-_C_NAV = (236, 236, 228)
-_C_OCC = (45, 45, 50)
-_C_GREY = (165, 165, 165)
-_PALETTE = [
-    (230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
-    (70, 200, 200), (240, 50, 230), (160, 120, 40), (0, 128, 128), (128, 0, 0),
-]
-
-
-def draw_topdown(
-    nav: NavigationMesh,
-    path: str | None = None,
-    rooms: Sequence[tuple[Any, str, tuple[int, int, int]]] | None = None,
-    objects: Sequence[tuple[Any, str]] | None = None,
-    trajectories: Sequence[dict] | None = None,
-    px_per_cell: int = 2,
-) -> np.ndarray:
-    """RGB uint8 top-down map, +x right and +y up.
-
-    Navigable cells light, occupied cells dark, free-but-not-navigable cells (the
-    inflation margin, regions outside nav's component) grey. rooms: (polygon (k, 2) world
-    points, label, rgb) drawn as tinted areas with their label; objects: (xy, label)
-    markers; trajectories: dicts {points: (k, 2), color: rgb (optional), label (optional)}
-    drawn as polylines with a circle at the start and a square at the end. Writes a PNG
-    when path is given.
-    """
-    canvas = _TopDownCanvas(nav, int(max(1, px_per_cell)))
-    if rooms:
-        canvas.tint_rooms(rooms)
-    if trajectories:
-        for i, trajectory in enumerate(trajectories):
-            canvas.trajectory(trajectory, _PALETTE[i % len(_PALETTE)])
-    if objects:
-        for i, (xy, label) in enumerate(objects):
-            canvas.marker(xy, label, _PALETTE[i % len(_PALETTE)])
-    if rooms:   # labels last, over everything
-        for poly, label, rgb in rooms:
-            if label:
-                c = np.asarray(poly, dtype=float).reshape(-1, 2).mean(axis=0)
-                canvas.text(str(label), tuple(int(v) for v in canvas.px(c)[0]), tuple(int(v * 0.5) for v in rgb))
-    img = canvas.img
-    if path is not None:
-        if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
-            raise RimbenchError(f"could not write the top-down map to {path}")
-    return img
-
-
-class _TopDownCanvas:
-    """The navigability image of draw_topdown (rows flipped so +y is up) and its pen."""
-
-    def __init__(self, nav: NavigationMesh, px_per_cell: int):
-        g = nav.grid
-        self.nav, self.grid, self.px_per_cell = nav, g, px_per_cell
-        ny, nx = g.shape
-        base = np.empty((ny, nx, 3), dtype=np.uint8)
-        base[:] = _C_GREY
-        base[nav.navigable] = _C_NAV
-        base[g.occupied] = _C_OCC
-        self.img = np.ascontiguousarray(np.repeat(np.repeat(base[::-1], px_per_cell, axis=0), px_per_cell, axis=1))
-        self.H, self.W = self.img.shape[:2]
-        self.scale = px_per_cell / g.resolution
-        self.font_scale = float(np.clip(min(self.H, self.W) / 900.0, 0.35, 0.8))
-        self.thickness = max(1, int(round(self.font_scale * 2)))
-
-    def px(self, xy: Any) -> np.ndarray:
-        """World (x, y) points -> (k, 2) int pixel (u, v)."""
-        a = np.asarray(xy, dtype=float).reshape(-1, 2)
-        u = (a[:, 0] - self.grid.origin[0]) * self.scale
-        v = self.H - (a[:, 1] - self.grid.origin[1]) * self.scale
-        return np.round(np.stack([u, v], -1)).astype(np.int32)
-
-    def text(self, s: str, org: tuple[int, int], color=(20, 20, 20)) -> None:
-        """s centred on org, kept inside the image, on a white halo."""
-        fs, th = self.font_scale, self.thickness
-        (tw, tht), _ = cv2.getTextSize(s, cv2.FONT_HERSHEY_SIMPLEX, fs, th)
-        x = int(np.clip(org[0] - tw // 2, 0, max(self.W - tw, 0)))
-        y = int(np.clip(org[1] + tht // 2, tht, self.H - 1))
-        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th + 2, cv2.LINE_AA)
-        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, color, th, cv2.LINE_AA)
-
-    def tint_rooms(self, rooms) -> None:
-        """Tint the navigable floor of each room (walls and margins stay), then outline it."""
-        p = self.px_per_cell
-        overlay = self.img.copy()
-        for poly, _label, rgb in rooms:
-            cv2.fillPoly(overlay, [self.px(poly)], tuple(int(v) for v in rgb))
-        tint = cv2.addWeighted(overlay, 0.35, self.img, 0.65, 0)
-        nav_px = np.repeat(np.repeat(self.nav.navigable[::-1], p, axis=0), p, axis=1)
-        self.img[nav_px] = tint[nav_px]
-        for poly, _label, rgb in rooms:
-            cv2.polylines(self.img, [self.px(poly)], True, tuple(int(v * 0.6) for v in rgb), 1, cv2.LINE_AA)
-
-    def trajectory(self, trajectory: dict, default_color) -> None:
-        """A polyline with a circle at the start, a square at the end and its label."""
-        th = self.thickness
-        pts = self.px(trajectory["points"])
-        col = tuple(int(v) for v in trajectory.get("color", default_color))
-        if len(pts) >= 2:
-            cv2.polylines(self.img, [pts], False, col, max(2, th), cv2.LINE_AA)
-        if len(pts):
-            rad = max(4, 2 * th + 2)
-            cv2.circle(self.img, tuple(int(v) for v in pts[0]), rad, col, -1, cv2.LINE_AA)
-            e = pts[-1]
-            cv2.rectangle(self.img, (int(e[0]) - rad, int(e[1]) - rad), (int(e[0]) + rad, int(e[1]) + rad), col, -1)
-            if trajectory.get("label"):
-                self.text(str(trajectory["label"]), (int(pts[0][0]), int(pts[0][1]) - 3 * rad), col)
-
-    def marker(self, xy, label: str, col) -> None:
-        """A tilted cross (black halo) with its label above."""
-        th = self.thickness
-        q = self.px(xy)[0]
-        rad = max(3, 2 * th + 1)
-        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), (0, 0, 0), cv2.MARKER_TILTED_CROSS, 3 * rad, th + 2)
-        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), col, cv2.MARKER_TILTED_CROSS, 3 * rad, th)
-        if label:
-            self.text(str(label), (int(q[0]), int(q[1]) - 3 * rad), col)

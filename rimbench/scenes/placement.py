@@ -53,7 +53,6 @@ Assets are summarised (bounds + part boxes) in a module-level cache keyed by
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -65,14 +64,13 @@ from scipy import ndimage
 from rimbench.errors import RimbenchError
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.assets import make_asset, num_variants
-from rimbench.scenes.floorplan import ROOM_TYPE_COLORS, FloorPlan, Room, draw_structure, plan_canvas
+from rimbench.scenes.floorplan import FloorPlan, Room
 from rimbench.scenes.priors import GROUPS, PRIORS, kinds_for_room, prior
 
 __all__ = [
     "PlacementConfig",
     "PlacedObject",
     "place_furniture",
-    "draw_placement",
     "asset_summary",
     "surface_height",
     "object_box",
@@ -1760,61 +1758,3 @@ def unreachable_objects(plan: FloorPlan, objects, config: PlacementConfig = Plac
         if bad:
             out[room.room_id] = bad
     return out
-
-
-# ---------------------------------------------------------------------------------------------
-# debug drawing
-
-def _kind_color(kind: str) -> tuple[int, int, int]:
-    h = hashlib.sha256(kind.encode()).digest()
-    return (40 + h[0] % 170, 40 + h[1] % 170, 40 + h[2] % 170)
-
-
-def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
-    """Write a PNG: rooms (light tint by type), walls black, doors orange with brown leaves,
-    open connections green, door clearance zones hatched grey, floor footprints filled with a
-    colour per kind (darker outline, a line from the centre to the front), on-wall objects as
-    thick bars, on-top objects outlined, labels with kind and instance id."""
-    img, px = plan_canvas(plan, px_per_m)
-
-    def poly(pts):
-        return np.array([px(float(a), float(b)) for a, b in pts], np.int32)
-
-    for r in plan.rooms:
-        c = ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200))
-        c = tuple(int(255 - (255 - v) * 0.45) for v in c)
-        cv2.fillPoly(img, [poly(r.polygon)], c)
-    for (zx0, zy0), (zx1, zy1) in plan.door_clearance_zones():
-        cv2.rectangle(img, px(zx0, zy1), px(zx1, zy0), (215, 215, 215), 1)
-    draw_structure(img, plan, px)
-    objs = list(objects)
-    order = sorted(objs, key=lambda o: (0 if (o.support is None and o.position[2] == 0.0) else 1))
-    scale = px_per_m / 160.0
-    for o in order:
-        q = poly(o.footprint)
-        col = _kind_color(o.kind)
-        anchor = None if o.support is not None else ("on_wall" if o.position[2] > 0 else "floor")
-        if o.support is not None:
-            cv2.polylines(img, [q], True, (0, 0, 200), 2, cv2.LINE_AA)
-        elif anchor == "on_wall":
-            cv2.fillPoly(img, [q], (0, 0, 0))
-            cv2.polylines(img, [q], True, col, 4, cv2.LINE_AA)
-        else:
-            cv2.fillPoly(img, [q], col)
-            cv2.polylines(img, [q], True, tuple(int(v * 0.5) for v in col), 1, cv2.LINE_AA)
-            c = np.mean(np.array(o.footprint), axis=0)
-            f = c + 0.25 * np.array([math.cos(o.yaw), math.sin(o.yaw)])
-            cv2.line(img, px(*c), px(*f), (255, 255, 255), 2, cv2.LINE_AA)
-    for o in order:
-        c = np.mean(np.array(o.footprint), axis=0)
-        label = f"{o.kind.replace('_', ' ')[:10]}"
-        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        p = px(*c)
-        cv2.putText(img, label, (p[0] - tw // 2, p[1] + th // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (20, 20, 20), 1,
-                    cv2.LINE_AA)
-    for r in plan.rooms:
-        rect = max(r.rects, key=lambda q: (q[2] - q[0]) * (q[3] - q[1]))
-        label = f"{r.room_id}:{r.room_type.replace('_room', '')}"
-        p = px(rect[0] + 0.15, rect[3] - 0.3)
-        cv2.putText(img, label, p, cv2.FONT_HERSHEY_SIMPLEX, px_per_m / 110.0, (90, 90, 90), 1, cv2.LINE_AA)
-    cv2.imwrite(str(path), img)

@@ -1,11 +1,15 @@
-"""Pictures for people: robot and house sheets (camera RGB, coloured depth, a third-person
-view, the top-down house map), and an evaluated episode's trajectory map and MP4 video."""
+"""Pictures for people, all of them: robot and house sheets (camera RGB, coloured depth, a
+third-person view, the top-down house map), an evaluated episode's trajectory map and MP4
+video, and the floor-plan and furniture-placement debugging pictures."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -13,9 +17,9 @@ import numpy as np
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, check_writable
 from rimbench.robots.embodiment import Embodiment
-from rimbench.scenes.floorplan import ROOM_TYPE_COLORS  # BGR
+from rimbench.scenes.floorplan import FloorPlan
 from rimbench.scenes.house import view_region
-from rimbench.scenes.navigability import draw_topdown
+from rimbench.scenes.navigability import NavigationMesh
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
@@ -263,3 +267,239 @@ class VideoRecorder:
             self.tmp.unlink()
         except FileNotFoundError:
             pass
+
+
+# ----------------------------------------------------------------------------- the house map
+_C_NAV = (236, 236, 228)
+_C_OCC = (45, 45, 50)
+_C_GREY = (165, 165, 165)
+_PALETTE = [
+    (230, 25, 75), (60, 180, 75), (0, 130, 200), (245, 130, 48), (145, 30, 180),
+    (70, 200, 200), (240, 50, 230), (160, 120, 40), (0, 128, 128), (128, 0, 0),
+]
+
+
+def draw_topdown(
+    nav: NavigationMesh,
+    path: str | None = None,
+    rooms: Sequence[tuple[Any, str, tuple[int, int, int]]] | None = None,
+    objects: Sequence[tuple[Any, str]] | None = None,
+    trajectories: Sequence[dict] | None = None,
+    px_per_cell: int = 2,
+) -> np.ndarray:
+    """RGB uint8 top-down map, +x right and +y up.
+
+    Navigable cells light, occupied cells dark, free-but-not-navigable cells (the
+    inflation margin, regions outside nav's component) grey. rooms: (polygon (k, 2) world
+    points, label, rgb) drawn as tinted areas with their label; objects: (xy, label)
+    markers; trajectories: dicts {points: (k, 2), color: rgb (optional), label (optional)}
+    drawn as polylines with a circle at the start and a square at the end. Writes a PNG
+    when path is given.
+    """
+    canvas = _TopDownCanvas(nav, int(max(1, px_per_cell)))
+    if rooms:
+        canvas.tint_rooms(rooms)
+    if trajectories:
+        for i, trajectory in enumerate(trajectories):
+            canvas.trajectory(trajectory, _PALETTE[i % len(_PALETTE)])
+    if objects:
+        for i, (xy, label) in enumerate(objects):
+            canvas.marker(xy, label, _PALETTE[i % len(_PALETTE)])
+    if rooms:   # labels last, over everything
+        for poly, label, rgb in rooms:
+            if label:
+                c = np.asarray(poly, dtype=float).reshape(-1, 2).mean(axis=0)
+                canvas.text(str(label), tuple(int(v) for v in canvas.px(c)[0]), tuple(int(v * 0.5) for v in rgb))
+    img = canvas.img
+    if path is not None:
+        if not cv2.imwrite(str(path), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+            raise RimbenchError(f"could not write the top-down map to {path}")
+    return img
+
+
+class _TopDownCanvas:
+    """The navigability image of draw_topdown (rows flipped so +y is up) and its pen."""
+
+    def __init__(self, nav: NavigationMesh, px_per_cell: int):
+        g = nav.grid
+        self.nav, self.grid, self.px_per_cell = nav, g, px_per_cell
+        ny, nx = g.shape
+        base = np.empty((ny, nx, 3), dtype=np.uint8)
+        base[:] = _C_GREY
+        base[nav.navigable] = _C_NAV
+        base[g.occupied] = _C_OCC
+        self.img = np.ascontiguousarray(np.repeat(np.repeat(base[::-1], px_per_cell, axis=0), px_per_cell, axis=1))
+        self.H, self.W = self.img.shape[:2]
+        self.scale = px_per_cell / g.resolution
+        self.font_scale = float(np.clip(min(self.H, self.W) / 900.0, 0.35, 0.8))
+        self.thickness = max(1, int(round(self.font_scale * 2)))
+
+    def px(self, xy: Any) -> np.ndarray:
+        """World (x, y) points -> (k, 2) int pixel (u, v)."""
+        a = np.asarray(xy, dtype=float).reshape(-1, 2)
+        u = (a[:, 0] - self.grid.origin[0]) * self.scale
+        v = self.H - (a[:, 1] - self.grid.origin[1]) * self.scale
+        return np.round(np.stack([u, v], -1)).astype(np.int32)
+
+    def text(self, s: str, org: tuple[int, int], color=(20, 20, 20)) -> None:
+        """s centred on org, kept inside the image, on a white halo."""
+        fs, th = self.font_scale, self.thickness
+        (tw, tht), _ = cv2.getTextSize(s, cv2.FONT_HERSHEY_SIMPLEX, fs, th)
+        x = int(np.clip(org[0] - tw // 2, 0, max(self.W - tw, 0)))
+        y = int(np.clip(org[1] + tht // 2, tht, self.H - 1))
+        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th + 2, cv2.LINE_AA)
+        cv2.putText(self.img, s, (x, y), cv2.FONT_HERSHEY_SIMPLEX, fs, color, th, cv2.LINE_AA)
+
+    def tint_rooms(self, rooms) -> None:
+        """Tint the navigable floor of each room (walls and margins stay), then outline it."""
+        p = self.px_per_cell
+        overlay = self.img.copy()
+        for poly, _label, rgb in rooms:
+            cv2.fillPoly(overlay, [self.px(poly)], tuple(int(v) for v in rgb))
+        tint = cv2.addWeighted(overlay, 0.35, self.img, 0.65, 0)
+        nav_px = np.repeat(np.repeat(self.nav.navigable[::-1], p, axis=0), p, axis=1)
+        self.img[nav_px] = tint[nav_px]
+        for poly, _label, rgb in rooms:
+            cv2.polylines(self.img, [self.px(poly)], True, tuple(int(v * 0.6) for v in rgb), 1, cv2.LINE_AA)
+
+    def trajectory(self, trajectory: dict, default_color) -> None:
+        """A polyline with a circle at the start, a square at the end and its label."""
+        th = self.thickness
+        pts = self.px(trajectory["points"])
+        col = tuple(int(v) for v in trajectory.get("color", default_color))
+        if len(pts) >= 2:
+            cv2.polylines(self.img, [pts], False, col, max(2, th), cv2.LINE_AA)
+        if len(pts):
+            rad = max(4, 2 * th + 2)
+            cv2.circle(self.img, tuple(int(v) for v in pts[0]), rad, col, -1, cv2.LINE_AA)
+            e = pts[-1]
+            cv2.rectangle(self.img, (int(e[0]) - rad, int(e[1]) - rad), (int(e[0]) + rad, int(e[1]) + rad), col, -1)
+            if trajectory.get("label"):
+                self.text(str(trajectory["label"]), (int(pts[0][0]), int(pts[0][1]) - 3 * rad), col)
+
+    def marker(self, xy, label: str, col) -> None:
+        """A tilted cross (black halo) with its label above."""
+        th = self.thickness
+        q = self.px(xy)[0]
+        rad = max(3, 2 * th + 1)
+        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), (0, 0, 0), cv2.MARKER_TILTED_CROSS, 3 * rad, th + 2)
+        cv2.drawMarker(self.img, (int(q[0]), int(q[1])), col, cv2.MARKER_TILTED_CROSS, 3 * rad, th)
+        if label:
+            self.text(str(label), (int(q[0]), int(q[1]) - 3 * rad), col)
+
+
+# ----------------------------------------------------------------------------- plan debugging pictures
+ROOM_TYPE_COLORS = {  # BGR
+    "living_room": (150, 200, 240), "kitchen": (140, 230, 200), "dining_room": (190, 220, 150),
+    "bedroom": (230, 190, 170), "bathroom": (240, 230, 140), "office": (200, 170, 220),
+    "gym": (170, 170, 170), "corridor": (215, 215, 215),
+}
+
+
+def draw_structure(img: np.ndarray, plan: FloorPlan, px) -> None:
+    """Draw walls (black; lintels skipped), openings (doors orange, open green) and door
+    leaves (brown) into a BGR image; px(x, y) maps world metres to pixel coordinates."""
+    for w in plan.walls:
+        if w.center[2] - w.half_size[2] > 0.5:  # lintels
+            continue
+        cx, cy, _ = w.center
+        hx, hy, _ = w.half_size
+        cv2.rectangle(img, px(cx - hx, cy + hy), px(cx + hx, cy - hy), (0, 0, 0), -1)
+    for o in plan.openings:
+        (ax, ay), (bx, by) = o.clear_rect(o.width, plan.wall_thickness)
+        col = (0, 140, 255) if o.kind == "door" else (0, 180, 0)
+        cv2.rectangle(img, px(ax, by), px(bx, ay), col, -1)
+        if o.leaf_center is not None:
+            (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
+            cv2.rectangle(img, px(lx - hx, ly + hy), px(lx + hx, ly - hy), (30, 60, 120), -1)
+
+
+def plan_canvas(plan: FloorPlan, px_per_m: int):
+    """A white BGR image over the plan's bounds (0.5 m margin) and px(x, y) -> pixel."""
+    (x0, y0), (x1, y1) = plan.bounds()
+    pad = 0.5
+    W = int(math.ceil((x1 - x0 + 2 * pad) * px_per_m))
+    Hh = int(math.ceil((y1 - y0 + 2 * pad) * px_per_m))
+    img = np.full((Hh, W, 3), 255, np.uint8)
+
+    def px(x, y):
+        return (int(round((x - x0 + pad) * px_per_m)), int(round((y1 + pad - y) * px_per_m)))
+    return img, px
+
+
+def draw_floorplan(plan: FloorPlan, path, px_per_m: int = 40) -> None:
+    """Write a PNG: rooms coloured by type, walls black, doors orange (leaf brown), open
+    connections green, lights yellow dots, room labels."""
+    img, px = plan_canvas(plan, px_per_m)
+
+    for r in plan.rooms:
+        pts = np.array([px(x, y) for x, y in r.polygon], np.int32)
+        cv2.fillPoly(img, [pts], ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200)))
+    draw_structure(img, plan, px)
+    for li in plan.lights:
+        cv2.circle(img, px(li.position[0], li.position[1]), max(2, px_per_m // 10), (0, 220, 255), -1)
+    for r in plan.rooms:
+        rect = max(r.rects, key=lambda q: (q[2] - q[0]) * (q[3] - q[1]))
+        cx, cy = (rect[0] + rect[2]) / 2, (rect[1] + rect[3]) / 2
+        label = f"{r.room_id}:{r.room_type.replace('_room', '')} {r.area:.0f}m2"
+        scale = px_per_m / 100.0
+        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        p = px(cx, cy)
+        cv2.putText(img, label, (p[0] - tw // 2, p[1] + th // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (40, 40, 40), 1,
+                    cv2.LINE_AA)
+    cv2.imwrite(str(path), img)
+
+
+def _kind_color(kind: str) -> tuple[int, int, int]:
+    h = hashlib.sha256(kind.encode()).digest()
+    return (40 + h[0] % 170, 40 + h[1] % 170, 40 + h[2] % 170)
+
+
+def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
+    """Write a PNG: rooms (light tint by type), walls black, doors orange with brown leaves,
+    open connections green, door clearance zones hatched grey, floor footprints filled with a
+    colour per kind (darker outline, a line from the centre to the front), on-wall objects as
+    thick bars, on-top objects outlined, labels with kind and instance id."""
+    img, px = plan_canvas(plan, px_per_m)
+
+    def poly(pts):
+        return np.array([px(float(a), float(b)) for a, b in pts], np.int32)
+
+    for r in plan.rooms:
+        c = ROOM_TYPE_COLORS.get(r.room_type, (200, 200, 200))
+        c = tuple(int(255 - (255 - v) * 0.45) for v in c)
+        cv2.fillPoly(img, [poly(r.polygon)], c)
+    for (zx0, zy0), (zx1, zy1) in plan.door_clearance_zones():
+        cv2.rectangle(img, px(zx0, zy1), px(zx1, zy0), (215, 215, 215), 1)
+    draw_structure(img, plan, px)
+    objs = list(objects)
+    order = sorted(objs, key=lambda o: (0 if (o.support is None and o.position[2] == 0.0) else 1))
+    scale = px_per_m / 160.0
+    for o in order:
+        q = poly(o.footprint)
+        col = _kind_color(o.kind)
+        anchor = None if o.support is not None else ("on_wall" if o.position[2] > 0 else "floor")
+        if o.support is not None:
+            cv2.polylines(img, [q], True, (0, 0, 200), 2, cv2.LINE_AA)
+        elif anchor == "on_wall":
+            cv2.fillPoly(img, [q], (0, 0, 0))
+            cv2.polylines(img, [q], True, col, 4, cv2.LINE_AA)
+        else:
+            cv2.fillPoly(img, [q], col)
+            cv2.polylines(img, [q], True, tuple(int(v * 0.5) for v in col), 1, cv2.LINE_AA)
+            c = np.mean(np.array(o.footprint), axis=0)
+            f = c + 0.25 * np.array([math.cos(o.yaw), math.sin(o.yaw)])
+            cv2.line(img, px(*c), px(*f), (255, 255, 255), 2, cv2.LINE_AA)
+    for o in order:
+        c = np.mean(np.array(o.footprint), axis=0)
+        label = f"{o.kind.replace('_', ' ')[:10]}"
+        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        p = px(*c)
+        cv2.putText(img, label, (p[0] - tw // 2, p[1] + th // 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (20, 20, 20), 1,
+                    cv2.LINE_AA)
+    for r in plan.rooms:
+        rect = max(r.rects, key=lambda q: (q[2] - q[0]) * (q[3] - q[1]))
+        label = f"{r.room_id}:{r.room_type.replace('_room', '')}"
+        p = px(rect[0] + 0.15, rect[3] - 0.3)
+        cv2.putText(img, label, p, cv2.FONT_HERSHEY_SIMPLEX, px_per_m / 110.0, (90, 90, 90), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)

@@ -16,9 +16,10 @@ from rimbench.scenes.floorplan import (
     MATERIALS,
     ROOM_TYPES,
     FloorPlanConfig,
-    draw_floorplan,
     generate_floorplan,
 )
+
+from rimbench.sim.views import draw_floorplan
 
 SEEDS = range(200)
 T = 0.12

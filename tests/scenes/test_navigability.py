@@ -19,12 +19,13 @@ from rimbench.scenes import navigability as nv
 from rimbench.scenes.navigability import (
     GeodesicField,
     OccupancyGrid,
-    draw_topdown,
     geodesic_distance,
     navigation_mesh,
     occupancy_from_model,
     path_length,
 )
+
+from rimbench.sim.views import draw_topdown
 
 BAND = (0.05, 1.1)
 

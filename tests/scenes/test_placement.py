@@ -17,12 +17,12 @@ from rimbench.scenes.placement import (
     PlacementConfig,
     PlacedObject,
     asset_summary,
-    draw_placement,
     object_box,
     place_furniture,
     surface_height,
     unreachable_objects,
 )
+from rimbench.sim.views import draw_placement
 from rimbench.scenes.priors import prior
 
 CHECK_SEEDS = range(0, 30)  # geometric invariants
