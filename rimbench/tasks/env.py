@@ -15,6 +15,8 @@ id, and optionally `semantic` (H, W, 1) int32 category id per pixel (-1: none) a
 from __future__ import annotations
 
 import math
+import multiprocessing
+import signal
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -281,3 +283,13 @@ def make(**kwargs) -> gym.Env:
     wrappers see the step budget in `env.spec.max_episode_steps`."""
     env = ObjectNavEnv(**kwargs)
     return gym.wrappers.TimeLimit(env, env.benchmark.max_steps)
+
+
+def make_worker_env(benchmark, split, camera, episodes, semantic, expert, lidar=False) -> ObjectNavEnv:
+    """The env of one evaluation slot. In an AsyncVectorEnv worker, Ctrl-C is the main
+    process's to handle (it stops the workers), so a worker does not die half-way through a
+    step on its own."""
+    if multiprocessing.parent_process() is not None:   # AsyncVectorEnv also calls it here once
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return ObjectNavEnv(benchmark=benchmark, split=split, camera=camera, episodes=episodes,
+                        semantic=semantic, expert=expert, lidar=lidar)

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import multiprocessing
-import signal
 import sys
 import time
 from collections import deque
@@ -30,7 +28,7 @@ from rimbench.sim.camera import CameraSpec
 from rimbench.sim.views import VIDEO_ERRORS, MapFrame, VideoRecorder
 from rimbench.tasks.actions import NUM_ACTIONS, Action
 from rimbench.tasks.benchmark import Benchmark
-from rimbench.tasks.env import ObjectNavEnv
+from rimbench.tasks.env import make_worker_env
 from rimbench.tasks.episodes import Episode, EpisodeSet
 from rimbench.tasks.metrics import metric_keys
 from rimbench.tasks.results import ResultWriter, safe_name
@@ -52,19 +50,6 @@ def share(items: list, parts: int) -> list[list]:
 # Env runners: one in-process env, or an AsyncVectorEnv
 # ------------------------------------------------------------------------------------------
 
-def _make_env(benchmark, split, camera, episodes, semantic, expert, lidar=False):
-    return ObjectNavEnv(benchmark=benchmark, split=split, camera=camera, episodes=episodes,
-                        semantic=semantic, expert=expert, lidar=lidar)
-
-
-def _make_worker_env(*args):
-    """_make_env in an AsyncVectorEnv worker: Ctrl-C is the main process's to handle (it
-    stops the workers), so a worker does not die half-way through a step on its own."""
-    if multiprocessing.parent_process() is not None:   # AsyncVectorEnv also calls it here once
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return _make_env(*args)
-
-
 @dataclass(frozen=True)
 class EnvSpec:
     """What every env of a run is built from; `needs` are the policy's extra observations."""
@@ -80,10 +65,12 @@ class EnvSpec:
         """One env in this process, or `num_envs` in spawned workers."""
         extras = ("semantic" in self.needs, "expert" in self.needs, "lidar" in self.needs)
         if num_envs == 1:
-            return SingleRunner(_make_env(self.benchmark, self.split, self.camera,
-                                          self.episode_set, *extras))
+            return SingleRunner(make_worker_env(self.benchmark, self.split, self.camera,
+                                                self.episode_set, *extras))
         # the workers load the episode set from its file rather than from a pickled copy
-        return VectorRunner([functools.partial(_make_worker_env, self.benchmark, self.split,
+        # (make_worker_env lives in tasks/env.py: a spawned worker imports only the env's
+        # modules, not the runner's policies and pictures, which cost it a second at start)
+        return VectorRunner([functools.partial(make_worker_env, self.benchmark, self.split,
                                                self.camera, str(self.episode_path), *extras)
                              for _ in range(num_envs)])
 
