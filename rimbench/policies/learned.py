@@ -159,19 +159,6 @@ class LearnedPolicy(Policy):
             raise RimbenchError(f"checkpoint {path} knows {cfg.num_categories} categories, the "
                                 f"benchmark has {len(context.categories)}")
 
-    # the per-slot inputs, as callers (the DAgger collector, tests) read and set them
-    @property
-    def step_index(self) -> np.ndarray:
-        return self.slots.step_index
-
-    @property
-    def prev_action(self) -> np.ndarray:
-        return self.slots.prev_action
-
-    @property
-    def last_logits(self) -> list:
-        return self.slots.last_logits
-
     def executed(self, index: int, action: int) -> None:
         """Slot `index` ran `action` rather than the one act() chose (a DAgger collector's
         expert step or overridden stop): the next step's previous-action input is it."""

@@ -394,8 +394,8 @@ def test_policy_at_inference_sees_what_it_was_trained_on(kind, demo_dir, checkpo
     live = []
     for t in range(len(ep)):
         policy.act({k: v[None] for k, v in obs.items()})
-        live.append(policy.last_logits[0].numpy().copy())
-        policy.prev_action[0] = ep.action[t]          # what the demo executed, as in training
+        live.append(policy.slots.last_logits[0].numpy().copy())
+        policy.executed(0, int(ep.action[t]))          # what the demo executed, as in training
         obs, *_ = env.step(int(ep.action[t]))
     env.close()
 
@@ -440,13 +440,13 @@ def test_collision_rule_takes_the_next_best_from_the_same_logits(checkpoints):
     assert policy.act(obs)[0] == Action.MOVE_FORWARD
     # the pose did not change: blocked; next best from the same logits, model not re-run
     assert policy.act(obs)[0] == Action.TURN_LEFT and calls["n"] == 1
-    assert policy.step_index[0] == 1 and policy.prev_action[0] == Action.MOVE_FORWARD
+    assert policy.slots.step_index[0] == 1 and policy.slots.prev_action[0] == Action.MOVE_FORWARD
     # turn_left "failed" too (pose unchanged again): masks accumulate
     assert policy.act(obs)[0] == Action.TURN_RIGHT and calls["n"] == 1
     # the pose changes: masks reset, the model runs again
     obs["compass"] = np.full((1, 1), -0.5, np.float32)
     assert policy.act(obs)[0] == Action.MOVE_FORWARD and calls["n"] == 2
-    assert policy.step_index[0] == 2 and policy.prev_action[0] == Action.MOVE_FORWARD
+    assert policy.slots.step_index[0] == 2 and policy.slots.prev_action[0] == Action.MOVE_FORWARD
 
 
 def _fixed_logits_policy(checkpoint, logits, **kwargs):
