@@ -15,10 +15,8 @@ from click.testing import CliRunner
 
 from rimbench.cli import main
 from rimbench.policies.base import Policy
-from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
-from rimbench.tasks.benchmark import get_benchmark
-from rimbench.tasks.episodes import generate_episode_set
+from tests.tasks.small_task import small_task
 
 MAX_STEPS = 20
 
@@ -41,14 +39,8 @@ class CameraProbe(Policy):
 
 @pytest.fixture(scope="module")
 def task(tmp_path_factory):
-    root = tmp_path_factory.mktemp("cli")
-    toml = data_path("tasks", "objectnav-habitat.toml").read_text()
-    bench = root / "objectnav-habitat.toml"
-    bench.write_text(toml.replace("max_steps = 500", f"max_steps = {MAX_STEPS}"))
-    episodes = generate_episode_set(get_benchmark("objectnav-habitat"), "val", seeds=[7],
-                                    per_house=2, progress=False)
-    return ["--benchmark", str(bench), "--episode-file", str(episodes.save(root / "val.json.gz")),
-            "--plots", "1"]
+    bench, episodes = small_task(tmp_path_factory.mktemp("cli"), MAX_STEPS, per_house=2)
+    return ["--benchmark", str(bench), "--episode-file", str(episodes), "--plots", "1"]
 
 
 def test_run_writes_its_results_folder_and_prints_the_summary(task, tmp_path):

@@ -17,11 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rimbench.resources import data_path
-from rimbench.tasks.benchmark import get_benchmark
-from rimbench.tasks.episodes import generate_episode_set
-from rimbench.tasks.results import read_episode_results
 from rimbench.tasks.metrics import DEFAULT_KEYS
+from rimbench.tasks.results import read_episode_results
+from tests.tasks.small_task import small_task
 
 MAX_STEPS = 40
 LEARNED = ("rim", "gru", "episodic")
@@ -35,11 +33,7 @@ def setup(tmp_path_factory):
     from rimbench.policies.registry import make_model
 
     root = tmp_path_factory.mktemp("reproducibility")
-    toml = data_path("tasks", "objectnav-habitat.toml").read_text()
-    bench = root / "objectnav-habitat.toml"
-    bench.write_text(toml.replace("max_steps = 500", f"max_steps = {MAX_STEPS}"))
-    episodes = generate_episode_set(get_benchmark("objectnav-habitat"), "val", seeds=[7],
-                                    per_house=4, progress=False)
+    bench, episodes = small_task(root, MAX_STEPS, per_house=4)
     import dataclasses
 
     import torch
@@ -52,7 +46,7 @@ def setup(tmp_path_factory):
         checkpoints[kind] = save_checkpoint(root / f"{kind}.safetensors",
                                             make_model(kind, config), config)
     return {"root": root, "benchmark": str(bench),
-            "episode_file": str(episodes.save(root / "val.json.gz")), "checkpoints": checkpoints}
+            "episode_file": str(episodes), "checkpoints": checkpoints}
 
 
 def command(setup, policy, out, workers=1):
