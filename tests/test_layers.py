@@ -1,7 +1,8 @@
-"""The package's layer order (docs/architecture.md): every import of a rimbench module,
+"""The package's shape (docs/architecture.md): every import of a rimbench module,
 at the top of a module or inside a function, goes to the same layer or a lower one, and no
 modules import each other in a circle. Imports under `if __name__ == "__main__":` are left
-out: they run only when the file is the program (`python -m ...`), never on import."""
+out: they run only when the file is the program (`python -m ...`), never on import. And no
+library function is over 80 lines."""
 
 import ast
 from pathlib import Path
@@ -104,3 +105,18 @@ def test_the_checks_see_a_violation():
     edges = imports(module_names())
     assert "rimbench.errors" in edges["rimbench.io"]
     assert layer_of("rimbench.cli") > layer_of("rimbench.training.trainer") > layer_of("rimbench.errors")
+
+
+MAX_FUNCTION_LINES = 80
+
+
+def test_no_library_function_is_over_80_lines():
+    """docs/architecture.md: functions read top to bottom on one screen or two."""
+    long = []
+    for name, path in module_names().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{path.relative_to(ROOT.parent)}:{node.lineno} {node.name} ({lines} lines)")
+    assert not long, "\n".join(long)
