@@ -253,7 +253,7 @@ def _collect_house(job: _HouseJob) -> dict:
     for index in range(len(episode_set.episodes)):
         recorder.start()
         if driver is not None:
-            driver.reset()
+            driver.reset(seed=[cfg.seed, job.seed, index])
         demo = run_expert_episode(env, expert, index, on_step=recorder.record, perturb=cfg.perturb,
                                   rng=rng, driver=driver, expert_share=cfg.expert_share)
         records.append(_episode_record(demo, bench.categories, driven=driver is not None))
@@ -275,12 +275,15 @@ class _Learner:
         kind = read_checkpoint_meta(checkpoint)["kind"]
         self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
 
-    def reset(self) -> None:
+    def reset(self, seed: list[int] | None = None) -> None:
+        """seed: the episode's own sampling seed, for a checkpoint that samples its moves
+        (without one every episode would draw the same stream)."""
         self._started = False
+        self._seed = seed
 
     def act(self, obs: dict) -> int:
         if not self._started:   # the goal id is the observation's (the env's task id)
-            self.policy.reset(0, int(np.asarray(obs["objectgoal"]).ravel()[0]))
+            self.policy.reset(0, int(np.asarray(obs["objectgoal"]).ravel()[0]), seed=self._seed)
             self._started = True
         batch = {k: np.asarray(obs[k])[None] for k in ("rgb", "depth", "gps", "compass", "objectgoal")}
         return int(self.policy.act(batch)[0])
