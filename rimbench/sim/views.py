@@ -220,8 +220,60 @@ def trajectory_figure(house, nav, goals, record: dict) -> np.ndarray:
         f"steps {record['steps']:.0f}  (start red, stop green, goals orange)"])
 
 
+def video_codec() -> str:
+    """The codec episode videos are written with: "h264" where imageio-ffmpeg (the `video`
+    extra, whose wheel bundles an ffmpeg with libx264) is installed, which every browser
+    plays; otherwise OpenCV's "mp4v" (MPEG-4 part 2: desktop players only)."""
+    try:
+        import imageio_ffmpeg  # noqa: F401  (optional dependency)
+    except ImportError:
+        return "mp4v"
+    return "h264"
+
+
+class _H264Sink:
+    """Frames (RGB, H x W x 3 uint8) piped to the bundled ffmpeg's libx264."""
+
+    def __init__(self, path: Path, size: tuple[int, int]):
+        import imageio_ffmpeg
+        # yuv420p + faststart: what browsers' decoders take and start playing before the end
+        self.gen = imageio_ffmpeg.write_frames(
+            str(path), size, fps=VIDEO_FPS, codec="libx264", pix_fmt_out="yuv420p",
+            macro_block_size=2, ffmpeg_log_level="error", output_params=["-movflags", "+faststart"])
+        self._call(self.gen.send, None)
+
+    @staticmethod
+    def _call(fn, *args):
+        try:
+            return fn(*args)
+        except (RuntimeError, StopIteration) as exc:   # ffmpeg died: the caller goes on without video
+            raise OSError(f"ffmpeg (libx264) failed: {exc}") from exc
+
+    def write(self, rgb: np.ndarray) -> None:
+        self._call(self.gen.send, np.ascontiguousarray(rgb))
+
+    def release(self) -> None:
+        self._call(self.gen.close)
+
+
+class _OpenCVSink:
+    """Frames (RGB) to OpenCV's MPEG-4 part 2 writer, where imageio-ffmpeg is not installed."""
+
+    def __init__(self, path: Path, size: tuple[int, int]):
+        self.writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), VIDEO_FPS, size)
+        if not self.writer.isOpened():
+            raise OSError(f"cv2.VideoWriter cannot write {path} with codec mp4v")
+
+    def write(self, rgb: np.ndarray) -> None:
+        self.writer.write(np.ascontiguousarray(rgb[..., ::-1]))
+
+    def release(self) -> None:
+        self.writer.release()
+
+
 class VideoRecorder:
-    """Writes one episode's MP4 (camera RGB beside the map with the path so far)."""
+    """Writes one episode's MP4 (camera RGB beside the map with the path so far), H.264 where
+    `video_codec()` says so; the file appears only when the episode's video is complete."""
 
     def __init__(self, path: Path, frame: MapFrame):
         self.path, self.map = path, frame
@@ -239,30 +291,30 @@ class VideoRecorder:
                          interpolation=cv2.INTER_NEAREST)
         image = np.concatenate([eye, top], axis=1)
         if self.writer is None:
-            w = image.shape[1] + image.shape[1] % 2
+            w = image.shape[1] + image.shape[1] % 2   # yuv420p needs even sides
             self.size = (w, VIDEO_HEIGHT)
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"),
-                                          VIDEO_FPS, self.size)
-            if not self.writer.isOpened():
-                self.writer = None
-                raise OSError(f"cv2.VideoWriter cannot write {self.tmp} with codec mp4v")
+            sink = _H264Sink if video_codec() == "h264" else _OpenCVSink
+            self.writer = sink(self.tmp, self.size)
         if image.shape[1] != self.size[0]:
             image = np.pad(image, ((0, 0), (0, self.size[0] - image.shape[1]), (0, 0)))
-        self.writer.write(np.ascontiguousarray(image[..., ::-1]))
+        self.writer.write(image)
 
     def finish(self) -> None:
         if self.writer is not None:
-            self.writer.release()
-            self.writer = None
+            writer, self.writer = self.writer, None
+            writer.release()
             if not self.tmp.is_file() or self.tmp.stat().st_size == 0:
-                raise OSError(f"cv2.VideoWriter wrote nothing to {self.tmp}")
+                raise OSError(f"the video writer wrote nothing to {self.tmp}")
             os.replace(self.tmp, self.path)
 
     def abort(self) -> None:
         if self.writer is not None:
-            self.writer.release()
-            self.writer = None
+            writer, self.writer = self.writer, None
+            try:
+                writer.release()
+            except OSError:
+                pass
         try:
             self.tmp.unlink()
         except FileNotFoundError:

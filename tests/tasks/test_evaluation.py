@@ -158,6 +158,13 @@ def test_run_writes_results_summary_and_plots(setup, full_run, capsys):
             f"{episodes[0].episode_id}.mp4", f"{episodes[1].episode_id}.mp4"]
         capture = cv2.VideoCapture(str(videos / f"{episodes[0].episode_id}.mp4"))
         assert capture.isOpened() and capture.read()[0]
+        from rimbench.sim.views import video_codec
+
+        if video_codec() == "h264":   # the `video` extra: what browsers play
+            import imageio_ffmpeg
+
+            meta = next(imageio_ffmpeg.read_frames(str(videos / f"{episodes[0].episode_id}.mp4")))
+            assert meta["codec"] == "h264"
 
 
 def test_killed_run_resumes_to_the_same_summary(setup, full_run, monkeypatch):
