@@ -686,13 +686,15 @@ def run_study(study: str | Path | Study, out: str | Path | None = None, stages=S
     out = Path(out) if out is not None else study.out
     check_writable(out, what="study folder")
     out.mkdir(parents=True, exist_ok=True)
-    resolved = json.dumps(study.resolved(), indent=1) + "\n"
-    if not (out / "study.json").is_file() or (out / "study.json").read_text() != resolved:
-        atomic_write_text(out / "study.json", resolved)
     runner = _StudyRun(study, out, int(workers), progress, log)
     for stage in STAGES:
         if stage in stages:
             getattr(runner, stage)()
+    # the study the folder's stages were made from (written once they ran, so that a study
+    # refused by a stage of another leaves it as it was)
+    resolved = json.dumps(study.resolved(), indent=1) + "\n"
+    if not (out / "study.json").is_file() or (out / "study.json").read_text() != resolved:
+        atomic_write_text(out / "study.json", resolved)
     return out
 
 

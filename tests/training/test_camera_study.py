@@ -1,0 +1,205 @@
+"""`rimbench camera-study`: a whole tiny study end to end.
+
+Two shortest-path demos in one val house (the tiny encoder of conftest), two variants (the
+source's own camera, and the paper's virtual 1.20 m camera tilted down at another image
+size), the tiny GRU with the learned goal detector run sampled with the stop gate as the
+shipped recipe is, two episodes of a 12-step copy of objectnav-habitat, and the cross matrix.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from rimbench.errors import RimbenchError
+from rimbench.training.demos import DemoSet, collect_demos
+from rimbench.training.study import STAGES, load_study, run_study
+from rimbench.training.study_commands import STAGES as COMMAND_STAGES, camera_study
+from tests.tasks.small_task import small_task
+
+VARIANTS = """
+[[variants]]
+name = "low"
+agent_pose = false
+camera = { preset = "habitat" }
+reference = { sr = 47.43, spl = 13.90, soft_spl = 18.77, source = "paper" }
+
+[[variants]]
+name = "high"
+agent_pose = false
+camera = { preset = "tiago-d435", height_m = 1.20, tilt_deg = -20, width = 80, height = 60 }
+"""
+
+
+def study_text(bench: Path, episodes: Path, source: Path, encoder: str, epochs: int = 2,
+               variants: str = VARIANTS) -> str:
+    return f"""
+name = "tiny"
+benchmark = "{bench}"
+cross = true
+
+[demos]
+source = "{source}"
+encoder = "{encoder}"
+
+[recipe]
+policy = "gru"
+config = "tiny"
+epochs = {epochs}
+goal_detector = true
+blind = "mask"
+
+[recipe.inference]
+sample = true
+stop_gate = 0.5
+
+[eval]
+episode_file = "{episodes}"
+episodes = 2
+""" + variants
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory, encoder_file):
+    root = tmp_path_factory.mktemp("study")
+    source = root / "demos"
+    collect_demos(source, benchmark="objectnav-habitat", split="val", episodes=2, per_house=2,
+                  expert="shortest", encoder=encoder_file, progress=False)
+    # the demos' house (the val split's first), so that one house is built
+    bench, episodes = small_task(root, max_steps=12, per_house=2, seed=0)
+    path = root / "tiny.toml"
+    path.write_text(study_text(bench, episodes, source, encoder_file))
+    out = root / "out"
+    lines = []
+    run_study(path, out=out, progress=False, log=lines.append)
+    return {"root": root, "path": path, "out": out, "source": source, "lines": lines,
+            "bench": bench, "episodes": episodes, "encoder": encoder_file}
+
+
+def _files(folder: Path) -> dict[str, int]:
+    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()}
+
+
+def test_each_variant_trains_on_frames_of_its_own_camera(study):
+    out = study["out"]
+    stages = {p.stem: json.loads(p.read_text())["outputs"] for p in (out / "stages").glob("*.json")}
+    # the source's own camera: its demos as they are; the other camera: re-rendered
+    assert stages["demos-low"] == {"demos": str(study["source"]), "rerendered": False}
+    assert stages["demos-high"]["rerendered"] is True
+    camera = json.loads((out / "demos" / "high" / "manifest.json").read_text())["config"]["camera"]
+    assert (camera["height_m"], camera["tilt_deg"], camera["width"], camera["height"]) == \
+        (1.2, -20.0, 80, 60)
+    assert camera["hfov_deg"] == 55.0 and camera["vfov_deg"] == 42.0
+    source, high = DemoSet(study["source"]), DemoSet(out / "demos" / "high")
+    assert [len(e) for e in source.episodes] == [len(e) for e in high.episodes]
+    assert not np.allclose(source.episodes[0].rgb.astype(np.float32),
+                           high.episodes[0].rgb.astype(np.float32), atol=1e-3)
+    # each checkpoint was trained on its variant's demos, pose input off, and evaluated under
+    # its own camera
+    for name, height in (("low", 0.88), ("high", 1.2)):
+        info = json.loads((out / "train" / name / "round-0" / "train.json").read_text())
+        assert info["model_config"]["agent_pose"] is False
+        assert info["model_config"]["goal_detector"] is True
+        run = json.loads((out / "eval" / name / "run.json").read_text())
+        assert run["camera"]["height_m"] == height and "camera_mismatch" not in run
+        assert run["training_camera"]["height_m"] == height
+        assert run["policy_kwargs"]["stop_gate"] == 0.5 and run["policy_kwargs"]["sample"] is True
+
+
+def test_the_table_has_a_row_per_variant_with_its_camera(study):
+    out = study["out"]
+    rows = list(csv.DictReader((out / "table.csv").open()))
+    assert [r["variant"] for r in rows] == ["low", "high"]
+    assert [(r["height_m"], r["tilt_deg"], r["width"], r["agent_pose"]) for r in rows] == \
+        [("0.88", "0.0", "160", "False"), ("1.2", "-20.0", "80", "False")]
+    assert rows[0]["reference_sr"] == "47.43" and rows[1]["reference_sr"] == ""
+    for r in rows:
+        assert r["episodes"] == "2" and r["houses"] == "1"
+        assert float(r["sr_ci_low"]) <= float(r["sr"]) <= float(r["sr_ci_high"])
+    table = (out / "table.md").read_text()
+    assert "| low | habitat_agent | 0.88 m | 79x63.5 | 160x120 | 0 |" in table
+    assert "| high | habitat_agent | 1.20 m | 55x42 | 80x60 | -20 |" in table
+    assert "47.43 / 13.90 / 18.77 (paper)" in table and "Differences from `low`" in table
+    # the cross matrix: every checkpoint under every camera, off the diagonal with a warning
+    cells = list(csv.DictReader((out / "cross.csv").open()))
+    assert {(c["trained"], c["evaluated"]) for c in cells} == \
+        {("low", "low"), ("low", "high"), ("high", "low"), ("high", "high")}
+    crossed = json.loads((out / "cross" / "low-on-high" / "run.json").read_text())
+    assert crossed["camera"]["height_m"] == 1.2 and crossed["training_camera"]["height_m"] == 0.88
+    assert "height_m" in crossed["camera_mismatch"]
+    board = (out / "leaderboard.md").read_text()
+    assert "| low |" in board and "| high |" in board and "1.20 m 55x42 80x60 tilt -20" in board
+    assert (out / "plot.png").stat().st_size > 1000
+
+
+def test_a_rerun_skips_every_finished_stage(study):
+    out = study["out"]
+    before = _files(out)
+    result = CliRunner().invoke(camera_study, [str(study["path"]), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert _files(out) == before                       # nothing rewritten
+    assert "eval-high: done, skipped" in result.output and "report: done, skipped" in result.output
+    # a finished stage made with other settings is refused, naming its record
+    other = study["root"] / "other.toml"
+    other.write_text(study_text(study["bench"], study["episodes"], study["source"],
+                                study["encoder"], epochs=3))
+    with pytest.raises(RimbenchError, match=r"train-low-round-0\.json: stage train-low-round-0 "
+                                            r"was made with another recipe"):
+        run_study(other, out=out, stages=("train",), progress=False, log=lambda line: None)
+    assert _files(out) == before
+
+
+def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
+    def error(variants: str = VARIANTS, **replace) -> str:
+        text = study_text(study["bench"], study["episodes"], study["source"], study["encoder"],
+                          variants=variants)
+        for old, new in replace.items():
+            text = text.replace(old, new)
+        path = tmp_path / "bad.toml"
+        path.write_text(text)
+        with pytest.raises(RimbenchError) as exc:
+            load_study(path)
+        assert "\n" not in str(exc.value)
+        return str(exc.value)
+
+    assert error(VARIANTS.replace("tilt_deg = -20", "hfov_deg = 200")) == \
+        f"{tmp_path / 'bad.toml'}: variants[1].camera.hfov_deg: hfov_deg=200.0 must be in 1..170 deg"
+    assert ": variants[0].camera: unknown key(s) zoom" in error(
+        VARIANTS.replace('preset = "habitat"', 'preset = "habitat", zoom = 2'))
+    assert ": variants[1].camera.preset: unknown camera preset 'd436'" in error(
+        VARIANTS.replace('"tiago-d435"', '"d436"'))
+    assert ": variants[0].lidar_guard: robot habitat_agent has no lidar" in error(
+        VARIANTS.replace('name = "low"', 'name = "low"\nlidar_guard = true'))
+    assert ": variants[1].name: 'low' is the name of an earlier variant" in error(
+        VARIANTS.replace('"high"', '"low"'))
+    assert ": recipe.policy: 'lstm': expected one of" in error(**{'"gru"': '"lstm"'})
+    assert ": recipe.inference.stop_gate: needs goal_detector = true" in error(
+        **{"goal_detector = true": "goal_detector = false"})
+    assert ": eval.episodes: 'two' must be an integer" in error(**{"episodes = 2": 'episodes = "two"'})
+    # the command prints it on one line and exits 2
+    bad = tmp_path / "bad.toml"
+    result = CliRunner().invoke(camera_study, [str(bad)])
+    assert result.exit_code == 2 and result.output.count("\n") == 1
+    assert result.output.startswith(f"rimbench: error: {bad}: eval.episodes:")
+
+
+def test_the_shipped_studies_load_with_the_papers_cameras():
+    assert COMMAND_STAGES == STAGES
+    root = Path(__file__).resolve().parents[2] / "studies"
+    table4 = load_study(root / "table4.toml")
+    assert [v.spec.label() for v in table4.variants] == \
+        ["0.88 m 79x63.5 160x120", "1.20 m 55x42 160x120", "1.20 m 55x42 160x120 tilt -20"]
+    assert {v.robot for v in table4.variants} == {"habitat_agent"}
+    assert not any(v.agent_pose for v in table4.variants)
+    assert [v.reference["success"] for v in table4.variants] == [47.43, 40.36, 47.43]
+    assert table4.recipe["inference"] == {"sample": True, "stop_gate": 0.5, "stop_threshold": 0.0}
+    tiago = load_study(root / "tiago.toml")
+    assert {(v.robot, v.spec.noise, v.lidar_guard) for v in tiago.variants} == \
+        {("tiago_dual", "d435", 0.5)}
+    assert [v.spec.label() for v in tiago.variants] == \
+        ["1.20 m 55x42 160x120 d435", "1.20 m 55x42 160x120 tilt -20 d435"]
