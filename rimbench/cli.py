@@ -637,6 +637,8 @@ def camera_list():
 from rimbench.deploy.commands import export as export_command, serve as serve_command  # noqa: E402
 main.add_command(serve_command)
 main.add_command(export_command)
+from rimbench.training.study_commands import camera_study as camera_study_command  # noqa: E402
+main.add_command(camera_study_command)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

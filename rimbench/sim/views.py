@@ -555,3 +555,46 @@ def draw_placement(plan: FloorPlan, objects, path, px_per_m: int = 60) -> None:
         p = px(rect[0] + 0.15, rect[3] - 0.3)
         cv2.putText(img, label, p, cv2.FONT_HERSHEY_SIMPLEX, px_per_m / 110.0, (90, 90, 90), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
+
+
+# ----------------------------------------------------------------------------- bar charts
+BAR_COLOURS = ((30, 80, 220), (230, 130, 0), (30, 170, 60), (150, 60, 170))   # RGB, per metric
+
+
+def metric_bar_chart(title: str, groups, metrics) -> np.ndarray:
+    """An RGB bar chart of a few metrics (percent) per group, with CIs as whiskers and
+    reference numbers as black ticks. groups: (name, subtitle, stats {key: {mean, ci_low,
+    ci_high}}, reference {key: value}) each; metrics: (key, label) pairs, at most four."""
+    group, bar, left, top, height = 150, 34, 60, 50, 300
+    img = np.full((top + height + 80, max(left + group * len(groups) + 20, 420), 3), 255, np.uint8)
+    ceiling = max(10.0, *(st[k]["ci_high"] for _, _, st, _ in groups for k, _ in metrics),
+                  *(ref.get(k, 0.0) for _, _, _, ref in groups for k, _ in metrics))
+    ceiling = 10.0 * math.ceil(ceiling / 10.0)
+
+    def y(value: float) -> int:
+        return int(round(top + height - value / ceiling * height))
+
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for tick in np.arange(0.0, ceiling + 1e-9, ceiling / 5):
+        cv2.line(img, (left, y(tick)), (img.shape[1] - 10, y(tick)), (225, 225, 225), 1)
+        cv2.putText(img, f"{tick:g}", (8, y(tick) + 4), font, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
+    for i, (name, subtitle, stats, reference) in enumerate(groups):
+        x0 = left + i * group + 15
+        for j, (key, _) in enumerate(metrics):
+            stat, x = stats[key], x0 + j * (bar + 4)
+            cv2.rectangle(img, (x, y(stat["mean"])), (x + bar, y(0.0)), BAR_COLOURS[j], -1)
+            mid = x + bar // 2
+            cv2.line(img, (mid, y(stat["ci_low"])), (mid, y(stat["ci_high"])), (20, 20, 20), 1)
+            if key in reference:
+                ref = y(reference[key])
+                cv2.line(img, (x - 3, ref), (x + bar + 3, ref), (0, 0, 0), 2)
+        cv2.putText(img, name[:22], (x0 - 10, top + height + 18), font, 0.38, (20, 20, 20), 1,
+                    cv2.LINE_AA)
+        cv2.putText(img, subtitle[:24], (x0 - 10, top + height + 34), font, 0.32, (90, 90, 90), 1,
+                    cv2.LINE_AA)
+    cv2.putText(img, title, (8, 20), font, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
+    for j, (_, label) in enumerate(metrics):
+        x = left + j * 90
+        cv2.rectangle(img, (x, 30), (x + 12, 42), BAR_COLOURS[j], -1)
+        cv2.putText(img, label, (x + 16, 41), font, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
+    return img

@@ -64,7 +64,7 @@ from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import get_benchmark, recorded_camera
-from rimbench.tasks.env import ObjectNavEnv
+from rimbench.tasks.env import ObjectNavEnv, geom_category_map
 from rimbench.tasks.episodes import generate_episode_set
 from rimbench.training.experts import make_expert, run_expert_episode
 from rimbench.tasks.targets import egocentric_map, semantic_targets
@@ -468,8 +468,11 @@ def _refeature_house(job: _RefeatureJob) -> int:
     encoder = load_encoder(job.encoder)
     with np.load(job.source) as z:
         data = {k: z[k] for k in z.files}
-    world = World(spec, embodiment=get_embodiment(bench.robot), scene=load_house(job.seed).mjcf_model())
+    house = load_house(job.seed)
+    world = World(spec, embodiment=get_embodiment(bench.robot), scene=house.mjcf_model())
     renderer = Renderer(world.model, spec.width, spec.height)
+    # the semantic targets of the new frames (presence, area): another camera sees other objects
+    geom_category = geom_category_map(house, world.model, bench.categories)
     lo, hi = world.tilt_range_deg()
     # the depth noise is redrawn (the recorded draws are not stored); seeded per house
     rng = np.random.default_rng([job.rng_seed, job.seed, 0xFEA7])
@@ -487,7 +490,11 @@ def _refeature_house(job: _RefeatureJob) -> int:
                 x, y = data["position"][t]
                 world.set_base_pose(float(x), float(y), float(data["yaw"][t]))
                 frame = renderer.render(world.data, world.camera_id, depth_range=spec.depth_range,
-                                        noise=spec.noise_model, rng=rng)
+                                        noise=spec.noise_model, rng=rng, segmentation=True)
+                seg = frame.segmentation
+                presence, area = semantic_targets(
+                    np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1), len(bench.categories))
+                data["presence"][t], data["area"][t] = np.packbits(presence), area
                 rgbs.append(frame.rgb)
                 depths.append(frame.depth[..., None])
             r, d = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
@@ -509,8 +516,9 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     keywords) changes the source's camera: its fields over the source's, or preset=NAME at
     the source's image size; each step's tilt keeps its offset from the camera's own tilt,
     and the new camera is recorded. Everything else (actions, labels, poses, map and semantic
-    targets, episode records) is copied unchanged: the map and semantic targets stay those
-    of the source camera. Resumable per shard like `collect_demos`; `out` must not hold
+    targets, episode records) is copied unchanged, except the semantic targets (presence and
+    area), recomputed from the new frames; the map targets stay those of the source camera
+    (only RIM's map head reads them). Resumable per shard like `collect_demos`; `out` must not hold
     demos of another source, encoder or camera.
     """
     source, out = Path(source), Path(out)

@@ -40,7 +40,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from rimbench.errors import RimbenchError
@@ -50,7 +49,7 @@ from rimbench.policies.learned import INFERENCE_DEFAULTS
 from rimbench.policies.registry import model_kinds
 from rimbench.resources import source_revision
 from rimbench.sim.camera import CAMERA_PRESETS, CameraFieldError, CameraSpec
-from rimbench.sim.views import write_png
+from rimbench.sim.views import metric_bar_chart, write_png
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import Benchmark, get_benchmark, recorded_camera
 from rimbench.tasks.compare import paired_difference
@@ -626,7 +625,9 @@ class _StudyRun:
         if cross is not None:
             atomic_write_text(self.out / "cross.md", cross_markdown(self.study, cross))
             atomic_write_text(self.out / "cross.csv", cross_csv(self.study, cross))
-        write_png(self.out / "plot.png", study_plot(self.study, rows))
+        write_png(self.out / "plot.png", metric_bar_chart(
+            f"camera study {self.study.name}: % (95% CI over houses; black: reference)",
+            [(r["variant"], r["camera"], r["stats"], r["reference"]) for r in rows], METRICS))
         self._leaderboards(runs)
         return {"table": str(self.out / "table.md")}
 
@@ -828,48 +829,3 @@ def cross_csv(study: Study, cells: dict) -> str:
             cell = cells[trained.name, on.name]
             writer.writerow([trained.name, on.name, *(round(cell[k], 4) for k, _ in METRICS)])
     return buffer.getvalue()
-
-
-# ----------------------------------------------------------------------------- plot
-
-PLOT_COLOURS = ((30, 80, 220), (230, 130, 0), (30, 170, 60))   # RGB: SR, SPL, SoftSPL
-
-
-def study_plot(study: Study, rows: list[dict]) -> np.ndarray:
-    """An RGB bar chart: per variant SR, SPL and SoftSPL (percent) with their CIs as
-    whiskers and the reference numbers as black ticks (drawn as sim/views.py draws)."""
-    group, bar, left, top, height = 150, 34, 60, 50, 300
-    width = left + group * len(rows) + 20
-    img = np.full((top + height + 80, max(width, 420), 3), 255, np.uint8)
-    ceiling = max(10.0, *(r["stats"][k]["ci_high"] for r in rows for k, _ in METRICS),
-                  *(r["reference"].get(k, 0.0) for r in rows for k, _ in METRICS))
-    ceiling = 10.0 * math.ceil(ceiling / 10.0)
-
-    def y(value: float) -> int:
-        return int(round(top + height - value / ceiling * height))
-
-    font = cv2.FONT_HERSHEY_SIMPLEX
-    for tick in np.arange(0.0, ceiling + 1e-9, ceiling / 5):
-        cv2.line(img, (left, y(tick)), (img.shape[1] - 10, y(tick)), (225, 225, 225), 1)
-        cv2.putText(img, f"{tick:g}", (8, y(tick) + 4), font, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
-    for i, row in enumerate(rows):
-        x0 = left + i * group + 15
-        for j, (key, _) in enumerate(METRICS):
-            stat, x = row["stats"][key], x0 + j * (bar + 4)
-            cv2.rectangle(img, (x, y(stat["mean"])), (x + bar, y(0.0)), PLOT_COLOURS[j], -1)
-            mid = x + bar // 2
-            cv2.line(img, (mid, y(stat["ci_low"])), (mid, y(stat["ci_high"])), (20, 20, 20), 1)
-            if key in row["reference"]:
-                ref = y(row["reference"][key])
-                cv2.line(img, (x - 3, ref), (x + bar + 3, ref), (0, 0, 0), 2)
-        cv2.putText(img, row["variant"][:22], (x0 - 10, top + height + 18), font, 0.38,
-                    (20, 20, 20), 1, cv2.LINE_AA)
-        cv2.putText(img, row["camera"][:24], (x0 - 10, top + height + 34), font, 0.32,
-                    (90, 90, 90), 1, cv2.LINE_AA)
-    cv2.putText(img, f"camera study {study.name}: % (95% CI over houses; black: reference)",
-                (8, 20), font, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
-    for j, (_, label) in enumerate(METRICS):
-        x = left + j * 90
-        cv2.rectangle(img, (x, 30), (x + 12, 42), PLOT_COLOURS[j], -1)
-        cv2.putText(img, label, (x + 16, 41), font, 0.4, (20, 20, 20), 1, cv2.LINE_AA)
-    return img
