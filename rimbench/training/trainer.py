@@ -360,15 +360,19 @@ class _WindowStep(torch.nn.Module):
     `other` is given): a single module call, which is what DistributedDataParallel syncs
     the gradients of. -> (outputs, losses, (still stop, changed, swap state) or None)."""
 
-    def __init__(self, model, goal_swap: float):
+    def __init__(self, model, goal_swap: float, losses_off: tuple[str, ...] = ()):
         super().__init__()
         self.model, self.goal_swap = model, goal_swap
+        self.hidden = tuple(k for name in losses_off for k in AUX_OUTPUTS[name])
 
     def forward(self, batch, state, swap_state, other, generator):
         model = self.model
         kwargs = {"generator": generator} if model.kind == "rim" else {}
         out = model.forward_window(batch, state, aux=True, **kwargs)
-        losses = model.loss(batch, out)
+        # a loss switched off (its targets are missing: fine-tuning on real recordings) sees
+        # no head output, so combine_losses leaves it at zero and its head gets no gradient
+        shown = {k: v for k, v in out.items() if k not in self.hidden} if self.hidden else out
+        losses = model.loss(batch, shown)
         swap = None
         if other is not None:
             swap_loss, still_stop, changed, swap_state = _swap_pass(model, batch, out, other, swap_state)
@@ -378,6 +382,11 @@ class _WindowStep(torch.nn.Module):
                 losses["total"] = losses["total"] + self.goal_swap * swap_loss
         return out, losses, swap
 
+
+# the head outputs each auxiliary loss is computed from (combine_losses skips a loss whose
+# outputs are absent)
+AUX_OUTPUTS = {"visual": ("vp_pred", "vp_target"), "map": ("map_logits",),
+               "semantic": ("sem_presence", "sem_area"), "detector": ("det_presence", "det_area")}
 
 # the losses that average over a window's episodes (the rest average over its valid steps)
 EPISODE_MEANS = ("action", "goal_swap")
@@ -458,7 +467,7 @@ def _on_device(batch: dict, device: torch.device, masked: bool) -> dict:
 def run_batch(model, group: list[Sequence], window: int, optimizer=None, scheduler=None,
               clip: float = 5.0, generator: torch.Generator | None = None,
               goal_swap: float = 0.0, swap_rng: np.random.Generator | None = None,
-              runtime: Runtime | None = None) -> dict[str, float]:
+              runtime: Runtime | None = None, losses_off: tuple[str, ...] = ()) -> dict[str, float]:
     """One batch of episodes through all its TBPTT windows; optimises when given an optimizer.
 
     Returns step-weighted sums: {"n": valid steps, "total", "action", ..., "correct"} and the
@@ -474,6 +483,8 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
     With a data-parallel `runtime` (world > 1) `group` is the global batch: this rank runs
     its share (`_rank_share`) through every window of the whole batch, and the sums returned
     (the same on every rank) are the global batch's.
+
+    `losses_off` names auxiliary losses (keys of AUX_OUTPUTS) left out: they stay at zero.
     """
 
     if goal_swap > 0 and swap_rng is None:
@@ -487,7 +498,8 @@ def run_batch(model, group: list[Sequence], window: int, optimizer=None, schedul
         other = swapped_goals(group, swap_rng, group[0].presence.shape[1])
         other = (other[:1] if masked else other[runtime.rank::runtime.world]).to(runtime.device)
         sums["swap_stop"] = sums["swap_changed"] = 0.0
-    step = runtime.ddp if optimizer is not None and runtime.ddp is not None else _WindowStep(model, goal_swap)
+    step = (runtime.ddp if optimizer is not None and runtime.ddp is not None
+            else _WindowStep(model, goal_swap, losses_off))
     for start in windows(group, window):
         batch = _on_device(make_batch(local, start, window), runtime.device, masked)
         with runtime.autocast():
@@ -717,7 +729,9 @@ def _optimiser(model, tcfg: TrainConfig, train_seqs: list[Sequence], world: int 
     """AdamW and its schedule (linear warm-up, linear decay to 0 over every epoch's
     windows); -> (optimizer, scheduler, total optimiser steps). `world` data-parallel ranks
     step once per window of a global batch of world x batch episodes."""
-    optimizer = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, betas=tuple(tcfg.betas),
+    # frozen parameters (requires_grad False: fine-tuning's --freeze) are not optimised at all
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=tcfg.lr, betas=tuple(tcfg.betas),
                                   weight_decay=tcfg.weight_decay)
     per_epoch = sum(len(windows(g, tcfg.window))
                     for g in length_batches(train_seqs, tcfg.batch * world, np.random.default_rng(0)))
