@@ -18,7 +18,7 @@ from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.actions import Action
-from rimbench.training.demos import DemoSet, collect_demos
+from rimbench.training.demos import DemoSet
 from rimbench.training.finetune import finetune
 from rimbench.training.recordings import read_recording, recordings_to_demos, write_recording
 from rimbench.training.trainer import train
@@ -31,15 +31,19 @@ CAMERA = CameraSpec(name="lab-cam", robot="habitat_agent", width=W, height=H, hf
 
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory, encoder_file):
-    out = tmp_path_factory.mktemp("ft-demos") / "shortest"
-    collect_demos(out, benchmark=BENCH, split="val", episodes=3, per_house=3, expert="shortest",
-                  encoder=encoder_file, progress=False)
-    return out
+    """A demo folder with every target (pose, segmentation, camera): four recordings, which
+    convert in a second where a simulator collection takes half a minute."""
+    root = tmp_path_factory.mktemp("ft-demos")
+    _write_set(root / "rec", 4, seed=5, camera=CAMERA)
+    recordings_to_demos(root / "rec", root / "demos", benchmark=BENCH, encoder=encoder_file,
+                        progress=False)
+    return root / "demos"
 
 
 @pytest.fixture(scope="module")
 def parents(demo_dir, tmp_path_factory):
-    """Tiny parent checkpoints: a GRU (with a goal detector) and a RIM that reads no pose."""
+    """Tiny parent checkpoints trained on `demo_dir`: a GRU with a goal detector and a RIM
+    (every auxiliary head) that reads no pose."""
     root = tmp_path_factory.mktemp("ft-parents")
     gru = train("gru", demo_dir, root / "gru", config="tiny", progress=False, epochs=1,
                 model_overrides={"goal_detector": True})
@@ -178,7 +182,7 @@ def test_finetuning_trains_the_policy_and_leaves_the_encoders_alone(parents, dem
     assert extra["iteration"] == 6
     info = json.loads((tmp_path / "ft" / "train.json").read_text())
     assert info["finetune"]["parent_sha256"] == parent_sha
-    assert info["finetune"]["losses"]["detector"] is True           # simulator demos: all targets
+    assert info["finetune"]["losses"]["detector"] is True           # demos with segmentation
     assert info["finetune"]["frozen"] == ["encoder.depth.0.bias", "encoder.depth.0.weight",
                                           "encoder.rgb.0.bias", "encoder.rgb.0.weight"]
     rows = list(csv.DictReader(open(tmp_path / "ft" / "log.csv")))
@@ -209,7 +213,15 @@ def test_losses_without_their_targets_switch_off_and_training_runs(parents, tmp_
     assert (manifest["config"]["camera"]["width"], manifest["config"]["camera"]["height"]) == (W, H)
 
 
-def test_pose_present_turns_visual_prediction_on_and_a_pose_reading_model_needs_it(parents, tmp_path):
+def test_pose_present_turns_visual_prediction_on_and_a_pose_reading_model_needs_it(parents, demo_dir,
+                                                                                 tmp_path):
+    # pose, segmentation and camera: every loss of the RIM is on, and computed
+    finetune(parents["rim"], demo_dir, tmp_path / "all", iterations=1, batch=2, progress=False)
+    ft = json.loads((tmp_path / "all" / "train.json").read_text())["finetune"]
+    assert ft["losses"] == {"action": True, "visual": True, "map": True, "semantic": True,
+                            "detector": False} and ft["losses_off"] == {"detector": "the checkpoint has no such head"}
+    (row,) = csv.DictReader(open(tmp_path / "all" / "log.csv"))
+    assert all(float(row[k]) > 0 for k in ("visual", "map", "semantic"))
     rec_dir = tmp_path / "rec"
     _write_set(rec_dir, 2, pose=True, semantic=True)
     finetune(parents["rim"], rec_dir, tmp_path / "ft", iterations=2, batch=2, progress=False)
