@@ -297,6 +297,16 @@ def _save(run: _Run, optimizer, scheduler, iteration: int, means: dict) -> None:
     _save_trainer_state(run.out / "trainer.safetensors", optimizer, scheduler, iteration, math.inf, scaler)
 
 
+def _drop_log_rows(path: Path, start: int) -> None:
+    """Remove the log rows of iterations >= start (run after the last save, redone now)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    keep = lines[:1] + [ln for ln in lines[1:] if int(ln.split(",", 1)[0]) < start]
+    if len(keep) != len(lines):
+        atomic_write_text(path, "".join(keep))
+
+
 def _iterate(run: _Run, progress: bool, resume: bool) -> None:
     cfg, runtime, model = run.cfg, run.runtime, run.model
     optimizer, scheduler, total = _optimiser(run)
@@ -307,6 +317,11 @@ def _iterate(run: _Run, progress: bool, resume: bool) -> None:
         model.train()
         meta = _load_trainer_state(run.out / "trainer.safetensors", optimizer, scheduler)
         start = int(meta["epoch"]) + 1
+        saved = model.checkpoint_extra.get("iteration")
+        if saved != start:   # a stop between the two writes of one save
+            raise RimbenchError(f"{run.out}: last.safetensors holds iteration {saved} but "
+                                f"trainer.safetensors iteration {start}; cannot resume")
+        _drop_log_rows(run.out / "log.csv", start)
         if runtime.scaler is not None and meta["extra"].get("grad_scaler"):
             runtime.scaler.load_state_dict(meta["extra"]["grad_scaler"])
     logs = _Logs(run.out)

@@ -239,18 +239,20 @@ def test_resume_after_a_stop_ends_with_the_weights_of_an_uninterrupted_run(paren
                                                                             monkeypatch):
     import rimbench.training.finetune as ft_module
 
-    kwargs = dict(iterations=4, batch=2, lr=1e-2, warmup=1, save_every=2, progress=False)
+    kwargs = dict(iterations=5, batch=2, lr=1e-2, warmup=1, save_every=2, progress=False)
     full = finetune(parents["gru"], demo_dir, tmp_path / "full", **kwargs)
-    real = ft_module._save_trainer_state
+    real, calls = ft_module.run_batch, []
 
-    def stop_after_first(*args, **kw):
-        real(*args, **kw)
-        raise KeyboardInterrupt
+    def stop_in_the_fourth_iteration(*args, **kw):   # after the save of iteration 2
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
 
-    monkeypatch.setattr(ft_module, "_save_trainer_state", stop_after_first)
+    monkeypatch.setattr(ft_module, "run_batch", stop_in_the_fourth_iteration)
     with pytest.raises(KeyboardInterrupt):
         finetune(parents["gru"], demo_dir, tmp_path / "cut", **kwargs)
-    monkeypatch.setattr(ft_module, "_save_trainer_state", real)
+    monkeypatch.setattr(ft_module, "run_batch", real)
     assert read_checkpoint_meta(tmp_path / "cut" / "last.safetensors")["extra"]["iteration"] == 2
     with pytest.raises(RimbenchError, match="--resume"):
         finetune(parents["gru"], demo_dir, tmp_path / "cut", **kwargs)
@@ -260,7 +262,7 @@ def test_resume_after_a_stop_ends_with_the_weights_of_an_uninterrupted_run(paren
     a, b = load_file(str(full)), load_file(str(cut))
     assert a.keys() == b.keys() and not _changed(a, b)
     rows = list(csv.DictReader(open(tmp_path / "cut" / "log.csv")))
-    assert [int(r["epoch"]) for r in rows] == [0, 1, 2, 3]
+    assert [int(r["epoch"]) for r in rows] == [0, 1, 2, 3, 4]   # iteration 2's row redone once
 
 
 def test_finetuning_refuses_demos_of_another_encoder(parents, demo_dir, tmp_path):
