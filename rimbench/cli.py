@@ -496,7 +496,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @main.command("train")
 # the model kinds of rimbench.policies.registry (spelled out: that import costs the CLI's
 # startup a second; tests/test_cli.py checks they agree)
-@click.option("--policy", type=click.Choice(["rim", "gru", "episodic"]), required=True)
+@click.option("--policy", type=click.Choice(["rim", "gru", "episodic"]), default=None,
+              help="the model to train (required; with --finetune: the checkpoint's)")
 @click.option("--config", "config_name", default="cpu-small", show_default=True,
               help="training config: cpu-small, paper or tiny")
 @click.option("--demos", "demo_dir", default="demos/objectnav-tiago-train-explore-dart", show_default=True,
@@ -541,13 +542,44 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--export-inference", default=None, metavar="RULES",
               help="with --export: the inference rules the export recommends to `run`, e.g. "
                    "'sample,stop_gate=0.5' (rules: sample, stop_gate, stop_threshold, lidar_guard)")
+@click.option("--finetune", "finetune_from", type=click.Path(dir_okay=False), default=None,
+              metavar="CKPT",
+              help="fine-tune this checkpoint (its model and config) on --demos: a demo folder "
+                   "or a folder of robot recordings (docs/finetune.md)")
+@click.option("--iterations", type=int, default=None,
+              help="with --finetune: batches of --batch episodes (default 120, batch 32: the paper's)")
+@click.option("--lr", type=float, default=None, help="with --finetune: peak learning rate (default 1e-4)")
+@click.option("--freeze", default=None, metavar="PREFIXES",
+              help="with --finetune: comma list of parameter-name prefixes left untrained, "
+                   "e.g. encoder.rgb,encoder.depth")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
                   no_agent_pose, goal_film, goal_detector, detector_source, aux, no_prev_action, goal_swap,
-                  blind, seed, threads, device, precision, batch, export, export_inference):
-    """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs)."""
+                  blind, seed, threads, device, precision, batch, export, export_inference,
+                  finetune_from, iterations, lr, freeze):
+    """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs), or
+    fine-tune a checkpoint on a few demos or robot recordings (--finetune)."""
     from rimbench.training.trainer import export_checkpoint, train
 
+    if finetune_from is None and (iterations is not None or lr is not None or freeze is not None):
+        raise RimbenchError("--iterations, --lr and --freeze go with --finetune CKPT")
+    if finetune_from is not None:
+        architecture = {"--config": config_name != "cpu-small", "--epochs": epochs is not None,
+                        "--map-size": map_size is not None, "--no-map-positions": no_map_positions,
+                        "--no-agent-pose": no_agent_pose, "--goal-film": goal_film,
+                        "--goal-detector": goal_detector, "--aux": aux != "all",
+                        "--detector-source": detector_source != "learned",
+                        "--no-prev-action": no_prev_action}
+        given = [name for name, on in architecture.items() if on]
+        if given:
+            raise RimbenchError(f"--finetune takes the checkpoint's model and config; drop "
+                                f"{', '.join(given)}")
+        _finetune_command(finetune_from, policy, demo_dir, out, resume, goal_swap, blind, seed,
+                          threads, device, precision, batch, iterations, lr, freeze, export,
+                          export_inference)
+        return
+    if policy is None:
+        raise RimbenchError("--policy is required (rim, gru or episodic), unless --finetune CKPT")
     tasks = {"visual", "map", "semantic"}
     chosen = tasks if aux == "all" else set() if aux == "none" else set(aux.split(","))
     if not chosen <= tasks:
@@ -589,6 +621,40 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
     click.echo(f"best checkpoint: {best}")
     if export:
         exported = export_checkpoint(best, export)
+        if rules:
+            from rimbench.policies.learned import set_inference_defaults
+            set_inference_defaults(exported, **rules)
+        click.echo(f"exported: {exported}" + (f" (inference: {rules})" if rules else ""))
+
+
+def _finetune_command(checkpoint, policy, demo_dir, out, resume, goal_swap, blind, seed, threads,
+                      device, precision, batch, iterations, lr, freeze, export, export_inference) -> None:
+    """`rimbench train --finetune CKPT`: rimbench.training.finetune.finetune with the options."""
+    from rimbench.policies.checkpoint import read_checkpoint_meta
+    from rimbench.training.finetune import finetune
+    from rimbench.training.trainer import export_checkpoint
+
+    kind = read_checkpoint_meta(checkpoint)["kind"]
+    if policy is not None and policy != kind:
+        raise RimbenchError(f"--policy {policy}: checkpoint {checkpoint} holds a {kind} model")
+    if export_inference and not export:
+        raise RimbenchError("--export-inference needs --export")
+    rules = parse_inference_rules(export_inference) if export_inference else None
+    if export:
+        check_writable(export, kind="file", what="export file")
+    overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind}
+    if lr is not None:
+        overrides["lr"] = lr
+    if freeze:
+        overrides["freeze"] = tuple(p.strip() for p in freeze.split(",") if p.strip())
+    out = out or f"runs/finetune-{Path(checkpoint).stem}"
+    tuned = finetune(checkpoint, demo_dir, out, iterations=120 if iterations is None else iterations,
+                     batch=32 if batch is None else batch, resume=resume,
+                     command="rimbench " + shlex.join(sys.argv[1:]), threads=threads, device=device,
+                     precision=precision, **overrides)
+    click.echo(f"fine-tuned checkpoint: {tuned}")
+    if export:
+        exported = export_checkpoint(tuned, export)
         if rules:
             from rimbench.policies.learned import set_inference_defaults
             set_inference_defaults(exported, **rules)

@@ -124,3 +124,23 @@ def test_export_inference_rules_parse_or_fail_in_one_line():
     result = CliRunner().invoke(main, ["train", "--policy", "gru", "--demos", "nowhere",
                                        "--export-inference", "sample"])
     assert result.exit_code != 0 and "--export-inference needs --export" in result.output
+
+
+def test_finetune_options_refuse_what_would_change_the_model(tmp_path):
+    """`train --finetune CKPT` takes the checkpoint's model: architecture options and the
+    fine-tuning options without --finetune are refused in one line, before any work."""
+    from pathlib import Path
+
+    ckpt = str(Path(__file__).parents[1] / "baselines/checkpoints/objectnav-habitat/gru-cpu-small.safetensors")
+    runner = CliRunner()
+    result = runner.invoke(main, ["train", "--finetune", ckpt, "--demos", str(tmp_path),
+                                  "--goal-film", "--map-size", "5"])
+    assert result.exit_code != 0 and "drop --map-size, --goal-film" in result.output
+    result = runner.invoke(main, ["train", "--policy", "gru", "--demos", str(tmp_path),
+                                  "--iterations", "10"])
+    assert result.exit_code != 0 and "go with --finetune" in result.output
+    result = runner.invoke(main, ["train", "--finetune", ckpt, "--policy", "rim",
+                                  "--demos", str(tmp_path)])
+    assert result.exit_code != 0 and "holds a gru model" in result.output
+    result = runner.invoke(main, ["train", "--demos", str(tmp_path)])
+    assert result.exit_code != 0 and "--policy is required" in result.output

@@ -669,14 +669,16 @@ def split_houses(seqs: list[Sequence], fraction: float) -> tuple[list[Sequence],
 def export_checkpoint(source, target) -> Path:
     """The checkpoint that ships: the inference model only (RIM's auxiliary heads are training
     losses; the 2 x 48 x 48 map head alone is most of a cpu-small RIM) in float16 (loading
-    casts back). The training config stays in the metadata as extra["trained_config"]."""
+    casts back). The training config stays in the metadata as extra["trained_config"]; a
+    checkpoint exported before (a fine-tuned one) keeps its first training config."""
 
     trained = load_checkpoint(source)
     config = dataclasses.replace(trained.config, aux_visual=False, aux_map=False, aux_semantic=False)
     model = make_model(trained.kind, config)
     state = trained.state_dict()
     model.load_state_dict({k: state[k] for k in model.state_dict()}, strict=True)
-    extra = dict(trained.checkpoint_extra, trained_config=trained.config.to_dict())
+    extra = dict(trained.checkpoint_extra, trained_config=trained.checkpoint_extra.get("trained_config")
+                 or trained.config.to_dict())
     return save_checkpoint(target, model, config, extra, dtype=torch.float16)
 
 
