@@ -281,7 +281,18 @@ def episodes_check(benchmark_name, split, houses, full):
 @click.option("--split", default="val", show_default=True)
 @click.option("--episodes", "episode_count", type=int, default=None,
               help="only the first N episodes of the split")
-@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--workers", type=int, default=None,
+              help="parallel envs (default 1); with --backend ray, Ray actors (default: one "
+                   "per CPU of the cluster)")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="ray: run the episodes on a Ray cluster (pip install rimbench[ray]); this "
+                   "process still writes the results folder")
+@click.option("--address", default=None,
+              help="--backend ray: the cluster ('auto': the one `ray start` began here; default: "
+                   "RAY_ADDRESS, else a local cluster)")
+@click.option("--shard", default=None, metavar="I/N",
+              help="run only the I-th of N contiguous blocks of the episodes (0-based); join the "
+                   "shards' folders with `rimbench merge`")
 @camera_options
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(file_okay=False), default=None,
@@ -313,9 +324,9 @@ def episodes_check(benchmark_name, split, houses, full):
               help="a checkpoint evaluated under another camera than its training camera: "
                    "refuse, or run it anyway with a warning, recorded in run.json")
 @user_errors
-def run(policy, benchmark_name, split, episode_count, workers, seed, out, episode_file, plots,
-        video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample, oracle_stop,
-        camera_mismatch, camera):
+def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard, seed, out,
+        episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample,
+        oracle_stop, camera_mismatch, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -326,10 +337,12 @@ def run(policy, benchmark_name, split, episode_count, workers, seed, out, episod
                                        ("stop_threshold", stop_threshold),
                                        ("stop_gate", stop_gate), ("sample", sample)) if v is not None}
     summary = evaluate(policy, benchmark=benchmark, split=split, episodes=episode_count,
-                       workers=workers, camera=camera or None, seed=seed, out=out,
+                       workers=workers if workers is not None or backend == "ray" else 1,
+                       camera=camera or None, seed=seed, out=out,
                        episode_file=episode_file, plots=plots, video=video,
                        oracle_stop=oracle_stop, policy_kwargs=policy_kwargs or None,
-                       camera_mismatch=camera_mismatch)
+                       camera_mismatch=camera_mismatch, backend=backend, address=address,
+                       shard=shard)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))
@@ -347,6 +360,23 @@ def leaderboard_command(result_dirs, out, first):
     from rimbench.tasks.leaderboard import leaderboard
 
     click.echo(leaderboard(list(result_dirs), out=out, first=first))
+
+
+@main.command("merge")
+@click.argument("out", type=click.Path(file_okay=False))
+@click.argument("shard_dirs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
+@click.option("--allow-missing", is_flag=True,
+              help="merge even when shards or episodes are missing (the folder is marked partial, "
+                   "and the leaderboard refuses it)")
+@user_errors
+def merge_command(out, shard_dirs, allow_missing):
+    """Join the results folders of one run's shards (run --shard I/N) into OUT."""
+    from rimbench.tasks.distributed import merge_shards
+
+    summary = merge_shards(out, list(shard_dirs), allow_missing=allow_missing)
+    overall = summary["overall"]
+    click.echo(f"{out}: {summary['episodes']} episodes from {len(shard_dirs)} shards; "
+               + " ".join(f"{k} {overall[k]['mean']:.3f}" for k in ("success", "spl")))
 
 
 @main.command("compare")

@@ -21,7 +21,7 @@ LAYERS = [
     ("tasks", ["rimbench.tasks"]),
     ("policies", ["rimbench.policies"]),
     ("evaluation", ["rimbench.tasks.evaluation", "rimbench.tasks.runners", "rimbench.tasks.leaderboard",
-                    "rimbench.tasks.compare", "rimbench.deploy"]),
+                    "rimbench.tasks.compare", "rimbench.tasks.distributed", "rimbench.deploy"]),
     ("training", ["rimbench.training"]),
     ("cli", ["rimbench.cli"]),
 ]

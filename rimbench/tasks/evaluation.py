@@ -23,11 +23,13 @@ from rimbench.sim.camera import CameraSpec
 from rimbench.sim.views import trajectory_figure, write_png
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
+from rimbench.tasks.distributed import (BACKENDS, import_ray, parse_shard, run_on_ray,
+                                        shard_items)
 from rimbench.tasks.env import load_episode_set
 from rimbench.tasks.episodes import Episode, EpisodeSet
 from rimbench.tasks.results import (EPISODES_FILE, SUMMARY_JSON, SUMMARY_MD, read_episode_results,
                                     safe_name)
-from rimbench.tasks.runners import EnvSpec, EpisodeVideos, run_episodes
+from rimbench.tasks.runners import EnvSpec, EpisodeVideos, FinishedEpisodes, run_episodes
 from rimbench.tasks.runs import (DirectoryLock, check_out, default_out, new_run_info,
                                  record_policy)
 from rimbench.tasks.summary import summarize, summary_markdown
@@ -40,7 +42,9 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
              seed: int = 0, out: str | Path | None = None,
              episode_file: str | Path | None = None, plots: int = 4, video: bool = False,
              progress: bool = True, policy_kwargs: dict | None = None,
-             oracle_stop: bool = False, camera_mismatch: str = "refuse") -> dict:
+             oracle_stop: bool = False, camera_mismatch: str = "refuse",
+             backend: str = "local", address: str | None = None,
+             shard: str | tuple[int, int] | None = None) -> dict:
     """Run `policy` on a benchmark split and write resumable results; returns the summary.
 
     Arguments
@@ -52,7 +56,8 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
         episodes       only the split's first `episodes` episodes (None: all of them).
         workers        1: one env in this process. More: a gymnasium AsyncVectorEnv of that
                        many spawned workers, each on a contiguous share of the episodes.
-                       Per-episode results do not depend on it.
+                       Per-episode results do not depend on it. With backend "ray": the
+                       number of Ray actors (None: one per CPU of the cluster).
         camera         Benchmark.camera's keywords: preset=NAME (any robot's preset the
                        benchmark's robot can carry) and CameraSpec field overrides
                        ({"width": 320, "tilt_deg": -30, ...}).
@@ -72,6 +77,13 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
         camera_mismatch  "refuse": a policy that knows its training camera (a checkpoint's
                        demo config) evaluated under another is an error naming both; "warn":
                        run it, warn on stderr, record the differing fields in run.json.
+        backend        "local" (this machine, `workers`) or "ray": the episodes run on the
+                       Ray cluster at `address` (None: a local one; "auto": the one `ray
+                       start` began), a policy at batch 1 per actor (distributed.py);
+                       this process still writes every file. Needs rimbench[ray].
+        shard          "i/n": only the i-th of n contiguous blocks of the selected episodes
+                       (records keep their index in the whole selection); run.json records
+                       it, and `rimbench merge` (distributed.merge_shards) joins the shards.
 
     What it writes into `out`
         run.json        before the first episode: the run's identity (benchmark and task
@@ -94,26 +106,37 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
     "counts", "overall" and "per_category" ({metric: {"mean", "ci_low", "ci_high", "n"}}).
     """
     bench = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
-    _check_counts(episodes, workers, plots)
+    _check_counts(episodes, workers, plots, backend)
+    shard = parse_shard(shard)
+    if video and backend == "ray":
+        raise RimbenchError("--video runs with --backend local only (the frames are drawn by "
+                            "the process that writes the folder)")
     camera_spec = _run_camera(bench, camera, camera_mismatch)
     episode_path, episode_set = _episode_set(bench, split, episode_file)
     selected = episode_set.episodes[:episodes] if episodes is not None else episode_set.episodes
     if not selected:
         raise RimbenchError(f"{episode_path} holds no episodes")
+    chosen = shard_items(list(enumerate(selected)), shard)
+    if not chosen:
+        raise RimbenchError(f"shard {shard[0]}/{shard[1]} of {len(selected)} episodes is empty; "
+                            f"use fewer shards")
+    shard_info = None if shard is None else {"index": shard[0], "count": shard[1],
+                                             "episodes": len(selected)}
     policy_kwargs = dict(policy_kwargs or {})
     if oracle_stop:
         _check_own_stop(policy)
         policy_kwargs["own_stop"] = False
     out = Path(out) if out is not None else default_out(bench, split, str(policy), seed)
     run_info = new_run_info(bench, split, episode_set, episode_path, policy, policy_kwargs,
-                            camera_spec, seed, oracle_stop)
+                            camera_spec, seed, oracle_stop, shard_info)
     check_out(out, run_info)   # before creating anything: a foreign directory stays as it is
     check_writable(out, what="results folder")
     out.mkdir(parents=True, exist_ok=True)
     with DirectoryLock(out):
         old_info = check_out(out, run_info)   # again, now that no other run can write here
         envs = EnvSpec(bench, split, camera_spec, episode_set, episode_path)
-        return _evaluate_locked(policy, envs, selected, workers, seed, out, plots, video,
+        engine = _Engine(backend, workers, address)
+        return _evaluate_locked(policy, envs, chosen, engine, seed, out, plots, video,
                                 progress, policy_kwargs, run_info, old_info, camera_mismatch)
 
 
@@ -126,10 +149,24 @@ def _run_camera(bench: Benchmark, camera: dict | None, camera_mismatch: str) -> 
     return spec
 
 
-def _check_counts(episodes, workers, plots) -> None:
+@dataclasses.dataclass(frozen=True)
+class _Engine:
+    """Where the episodes run: this machine's `workers` envs, or a Ray cluster's actors."""
+
+    backend: str = "local"
+    workers: int | None = 1
+    address: str | None = None
+
+
+def _check_counts(episodes, workers, plots, backend: str = "local") -> None:
+    if backend not in BACKENDS:
+        raise RimbenchError(f"backend {backend!r}: expected one of {', '.join(BACKENDS)}")
+    if backend == "ray":
+        import_ray()   # the one-line install hint now, before a folder is made
     if episodes is not None and (int(episodes) != episodes or episodes < 1):
         raise RimbenchError(f"episodes must be a positive number of episodes, got {episodes!r}")
-    if int(workers) != workers or workers < 1:
+    if (workers is not None or backend == "local") and \
+            (workers is None or int(workers) != workers or workers < 1):
         raise RimbenchError(f"workers must be a positive integer, got {workers!r}")
     if plots < 0:
         raise RimbenchError(f"plots must be >= 0, got {plots!r}")
@@ -158,15 +195,17 @@ def _check_own_stop(policy: str) -> None:
                             f"(it takes no own_stop option)")
 
 
-def _evaluate_locked(policy, envs: EnvSpec, selected: list[Episode], workers, seed, out: Path,
-                     plots, video, progress, policy_kwargs, run_info, old_info,
+def _evaluate_locked(policy, envs: EnvSpec, chosen: list[tuple[int, Episode]], engine: _Engine,
+                     seed, out: Path, plots, video, progress, policy_kwargs, run_info, old_info,
                      camera_mismatch: str = "refuse") -> dict:
+    """The run inside its folder's lock; `chosen` are the (index, episode) pairs to run."""
     results_path = out / EPISODES_FILE
     finished = {r["episode_id"]: r for r in read_episode_results(results_path, repair=True)}
-    pending = [(i, e) for i, e in enumerate(selected) if e.episode_id not in finished]
+    pending = [(i, e) for i, e in chosen if e.episode_id not in finished]
+    selected = [e for _, e in chosen]
     scenes = _Scenes(envs.benchmark)
     if pending:
-        n_envs = max(1, min(int(workers), len(pending)))
+        n_envs = 1 if engine.backend == "ray" else max(1, min(int(engine.workers), len(pending)))
         context = PolicyContext.from_benchmark(envs.benchmark, envs.camera, num_envs=n_envs,
                                                seed=int(seed))
         agent = make_policy(str(policy), context, **policy_kwargs)
@@ -175,8 +214,13 @@ def _evaluate_locked(policy, envs: EnvSpec, selected: list[Episode], workers, se
         envs = dataclasses.replace(envs, needs=frozenset(getattr(agent, "needs", frozenset())))
         video_ids = {e.episode_id for e in selected[:plots]} if video else set()
         videos = EpisodeVideos(out / "videos", video_ids, scenes, envs.episode_set)
-        run_episodes(agent, envs, pending, finished, selected, n_envs, int(seed), results_path,
-                     videos, progress=progress, oracle_stop=bool(run_info.get("oracle_stop")))
+        oracle = bool(run_info.get("oracle_stop"))
+        if engine.backend == "ray":
+            _run_on_ray(policy, policy_kwargs, envs, pending, finished, selected, int(seed),
+                        results_path, engine, progress, run_info, oracle)
+        else:
+            run_episodes(agent, envs, pending, finished, selected, n_envs, int(seed),
+                         results_path, videos, progress=progress, oracle_stop=oracle)
     elif old_info is not None:
         run_info = {**old_info}
 
@@ -186,6 +230,24 @@ def _evaluate_locked(policy, envs: EnvSpec, selected: list[Episode], workers, se
     atomic_write_text(out / SUMMARY_MD, summary_markdown(summary))
     _write_plots(records[:plots], envs.episode_set, scenes, out / "trajectories")
     return summary
+
+
+def _run_on_ray(policy, policy_kwargs, envs, pending, finished, selected, seed, results_path,
+                engine: _Engine, progress, run_info, oracle_stop) -> None:
+    """The pending episodes on Ray actors, their records written here as they arrive (videos
+    are drawn only by the local backend: their frames would have to travel)."""
+    label = f"{envs.benchmark.name}/{envs.split} {run_info.get('policy', '')} (ray)".strip()
+    sink = FinishedEpisodes(results_path, finished, selected, label, progress)
+    try:
+        run_on_ray(str(policy), policy_kwargs, envs, pending, seed, sink,
+                   run_info.get("weights") or {}, actors=engine.workers,
+                   address=engine.address, oracle_stop=oracle_stop)
+    except KeyboardInterrupt:
+        print(f"rimbench: interrupted with {len(sink.done)} of {len(selected)} episodes in "
+              f"{results_path}; run the same command again to resume", file=sys.stderr)
+        raise
+    finally:
+        sink.close()
 
 
 def _check_training_camera(agent, camera: CameraSpec, mode: str, run_info: dict) -> None:

@@ -69,7 +69,21 @@ def load_summary(directory: str | Path, first: int | None = None) -> dict:
     for field in ("benchmark", "episodes", "overall"):
         if field not in summary:
             raise RimbenchError(f"{directory}/{SUMMARY_JSON}: no '{field}' field")
+    _refuse_partial(directory, summary)
     return summary
+
+
+def _refuse_partial(directory: Path, summary: dict) -> None:
+    """A bare shard (`run --shard`) or a merge with shards missing is part of a run, not an
+    entry: ranking it beside whole runs would compare other episodes."""
+    shard = summary.get("shard")
+    if isinstance(shard, dict):
+        raise RimbenchError(f"{directory}: shard {shard.get('index')}/{shard.get('count')} of "
+                            f"{shard.get('episodes')} episodes, not a leaderboard entry; join "
+                            f"the shards with `rimbench merge OUT SHARD_DIR...`")
+    if summary.get("partial"):
+        raise RimbenchError(f"{directory}: a partial merge (shards or episodes missing), not a "
+                            f"leaderboard entry; finish the shards and merge again")
 
 
 def _short(field: str, value) -> str:

@@ -224,7 +224,7 @@ class EpisodeVideos:
                   file=sys.stderr)
 
 
-class _Finished:
+class FinishedEpisodes:
     """Where finished episodes go: episodes.jsonl, the `finished` map and the progress bar."""
 
     def __init__(self, results_path: Path, finished: dict, selected: list, label: str,
@@ -255,6 +255,9 @@ class _Finished:
         self.bar.close()
 
 
+_Finished = FinishedEpisodes   # its earlier name
+
+
 @dataclass
 class _Slot:
     """One env of the runner: its share of the episodes and the episode it runs now."""
@@ -273,7 +276,7 @@ class EpisodeLoop:
     `stop` for the policy the first step a slot stands within the success region.
     """
 
-    def __init__(self, agent, runner, shares: list[list], seed: int, finished: _Finished,
+    def __init__(self, agent, runner, shares: list[list], seed: int, finished: FinishedEpisodes,
                  videos: EpisodeVideos, oracle_stop: bool = False):
         self.agent, self.runner, self.seed = agent, runner, seed
         self.finished, self.videos, self.oracle_stop = finished, videos, oracle_stop
@@ -356,7 +359,7 @@ def runs_in_workers(agent, num_envs: int, videos: EpisodeVideos) -> bool:
 
 
 class _QueueSink:
-    """A worker's end of `_Finished`: each finished record goes to the main process."""
+    """A worker's end of `FinishedEpisodes`: each finished record goes to the main process."""
 
     def __init__(self, queue):
         self.queue = queue
@@ -392,7 +395,7 @@ def _raise_worker_error(payload) -> None:
     raise RuntimeError(f"evaluation worker {slot} failed:\n{trace}")
 
 
-def run_in_workers(agent, envs: EnvSpec, shares: list[list], seed: int, sink: _Finished,
+def run_in_workers(agent, envs: EnvSpec, shares: list[list], seed: int, sink: FinishedEpisodes,
                    oracle_stop: bool = False, poll_s: float = 1.0) -> None:
     """Run each share in a spawned worker holding the env and a copy of `agent` (pickled:
     a policy that declares parallel_slots must pickle), writing the records here as they
@@ -440,7 +443,7 @@ def run_episodes(agent, envs: EnvSpec, pending: list[tuple[int, Episode]], finis
     after Ctrl-C or an error the workers are stopped and what finished stays on disk. A
     policy that declares parallel_slots runs inside the workers (`run_in_workers`)."""
     label = f"{envs.benchmark.name}/{envs.split} {getattr(agent, 'name', '')}".strip()
-    sink = _Finished(results_path, finished, selected, label, progress)
+    sink = FinishedEpisodes(results_path, finished, selected, label, progress)
     runner = loop = None
     interrupted = False
     try:

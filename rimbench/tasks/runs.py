@@ -29,7 +29,7 @@ except ImportError:   # pragma: no cover (not POSIX): runs go unlocked
 
 # run.json fields that must match for a directory to be resumed (in the order checked)
 IDENTITY_FIELDS = ("benchmark", "split", "episode_set_version", "episode_set_hash", "task",
-                   "policy_spec", "oracle_stop", "policy_kwargs", "camera", "seed")
+                   "policy_spec", "oracle_stop", "policy_kwargs", "camera", "seed", "shard")
 
 
 def default_out(benchmark: Benchmark, split: str, policy: str, seed: int) -> Path:
@@ -43,8 +43,10 @@ def default_out(benchmark: Benchmark, split: str, policy: str, seed: int) -> Pat
 
 def new_run_info(benchmark: Benchmark, split: str, episode_set: EpisodeSet, episode_path: Path,
                  policy: str, policy_kwargs: dict, camera: CameraSpec, seed: int,
-                 oracle_stop: bool) -> dict:
-    """run.json's content before the policy is built (record_policy adds its name, weights)."""
+                 oracle_stop: bool, shard: dict | None = None) -> dict:
+    """run.json's content before the policy is built (record_policy adds its name, weights).
+    `shard`: {"index": i, "count": n, "episodes": N} of a `--shard i/n` run, shard i of the
+    N episodes selected (rimbench.tasks.distributed.shard_items)."""
     info = {"benchmark": benchmark.name, "benchmark_file": str(benchmark.path),
             "task": {"robot": benchmark.robot, "forward_step": benchmark.forward_step,
                      "turn_angle_deg": benchmark.turn_angle_deg,
@@ -59,6 +61,8 @@ def new_run_info(benchmark: Benchmark, split: str, episode_set: EpisodeSet, epis
             "rimbench_version": rimbench.__version__, "started_at": timestamp()}
     if oracle_stop:   # only when on: run.json files from before the option stay resumable
         info["oracle_stop"] = True
+    if shard is not None:   # likewise: unsharded run.json files carry no shard field
+        info["shard"] = dict(shard)
     return info
 
 
@@ -119,6 +123,9 @@ def _identity_error(out: Path, field: str, old: Any, new: Any) -> RimbenchError:
     if field in ("task", "policy_kwargs") and isinstance(old, dict) and isinstance(new, dict):
         return RimbenchError(f"{out} holds results with other {field.replace('_', ' ')} "
                              f"({_diff(old, new, '=')}); use another --out")
+    if field == "shard":
+        return RimbenchError(f"{out} holds results of {_shard_text(old)} (not "
+                             f"{_shard_text(new)}); use another --out")
     if field == "oracle_stop":
         return RimbenchError(f"{out} holds results {'with' if old else 'without'} the oracle stop; "
                              f"use another --out")
@@ -127,6 +134,12 @@ def _identity_error(out: Path, field: str, old: Any, new: Any) -> RimbenchError:
     if field == "episode_set_hash":
         old, new = str(old)[:12], str(new)[:12]
     return RimbenchError(f"{out} holds results of {label} {old!r} (not {new!r}); use another --out")
+
+
+def _shard_text(shard) -> str:
+    if not isinstance(shard, dict):
+        return "the whole run"
+    return f"shard {shard.get('index')}/{shard.get('count')} of {shard.get('episodes')} episodes"
 
 
 def _check_weights(out: Path, old: dict | None, new: dict) -> None:
