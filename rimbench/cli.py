@@ -406,7 +406,12 @@ def demos():
 @click.option("--split", default="train", show_default=True)
 @click.option("--episodes", type=int, default=600, show_default=True)
 @click.option("--expert", type=click.Choice(["shortest", "explore"]), default="explore", show_default=True)
-@click.option("--workers", type=int, default=1, show_default=True)
+@click.option("--workers", type=int, default=None,
+              help="houses collected at once (default 1; with --backend ray, one per cluster CPU)")
+@click.option("--backend", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="ray: collect the houses as Ray tasks on a cluster (pip install rimbench[ray])")
+@click.option("--address", default=None,
+              help="--backend ray: the cluster ('auto': the one `ray start` began here)")
 @click.option("--per-house", type=int, default=10, show_default=True, help="episodes per house")
 @click.option("--encoder", default="small-cnn", show_default=True,
               help="frozen encoder: small-cnn, FILE.safetensors or clip-rn50:WEIGHTS")
@@ -430,8 +435,9 @@ def demos():
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @camera_options
 @user_errors
-def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, encoder, seed, perturb,
-                  face_goal, inside_steps, learner, expert_share, skip_houses, out, camera):
+def demos_collect(benchmark_name, split, episodes, expert, workers, backend, address, per_house,
+                  encoder, seed, perturb, face_goal, inside_steps, learner, expert_share,
+                  skip_houses, out, camera):
     """Collect expert demonstrations (resumable: re-run the same command to continue).
 
     The camera is the benchmark's unless camera options say otherwise; it is recorded in
@@ -442,7 +448,9 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, per_house, e
     resolve_camera_options(get_benchmark(benchmark_name).camera, camera)   # names a bad option
     out = out or f"demos/{benchmark_name}-{split}-{expert}"
     demo_set = collect_demos(out, benchmark=benchmark_name, split=split, episodes=episodes,
-                             expert=expert, workers=workers, per_house=per_house, encoder=encoder,
+                             expert=expert, per_house=per_house, encoder=encoder,
+                             workers=workers if workers is not None or backend == "ray" else 1,
+                             backend=backend, address=address,
                              seed=seed, perturb=perturb, face_goal=face_goal,
                              inside_steps=inside_steps, learner=learner, expert_share=expert_share,
                              skip_houses=skip_houses, camera=camera or None,

@@ -64,6 +64,7 @@ from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import get_benchmark, recorded_camera
+from rimbench.tasks.distributed import collect_on_ray, import_ray
 from rimbench.tasks.env import ObjectNavEnv
 from rimbench.tasks.episodes import generate_episode_set
 from rimbench.training.experts import make_expert, run_expert_episode
@@ -224,15 +225,27 @@ def _episode_record(demo: dict, categories, driven: bool) -> dict:
             **({"driven": True, "false_stops": demo["false_stops"]} if driven else {})}
 
 
-def _write_npz(path, arrays: dict) -> None:
-    """A compressed .npz written atomically (a shard is whole or absent)."""
+def _npz_bytes(arrays: dict) -> bytes:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def _write_npz(path, arrays: dict) -> None:
+    """A compressed .npz written atomically (a shard is whole or absent)."""
+    atomic_write_bytes(path, _npz_bytes(arrays))
 
 
 def _collect_house(job: _HouseJob) -> dict:
     """Run the expert through `count` new episodes of one house; write the shard. (A worker.)"""
+    summary, data = _collect_house_data(job)
+    atomic_write_bytes(job.shard, data)
+    return summary
+
+
+def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
+    """One house's demonstrations: the manifest's entry and the shard's .npz bytes (a Ray
+    task returns them and the driver writes the file, so workers need no shared disk)."""
     torch.set_num_threads(1)   # workers run side by side
     cfg = job.config
     bench = get_benchmark(cfg.benchmark)
@@ -259,13 +272,13 @@ def _collect_house(job: _HouseJob) -> dict:
         records.append(_episode_record(demo, bench.categories, driven=driver is not None))
         shard.add(demo, recorder, encoder)
     env.close()
-    _write_npz(job.shard, shard.arrays(records, encoder, cfg.map_cells, len(bench.categories)))
+    data = _npz_bytes(shard.arrays(records, encoder, cfg.map_cells, len(bench.categories)))
     # the house's content hash: which house the demos were collected in (episode sets record
     # theirs the same way)
     return {"seed": job.seed, "requested": job.count, "episodes": len(records),
             "steps": int(shard.offsets[-1]), "success": sum(r["success"] for r in records),
             "shard": Path(job.shard).name,
-            "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}
+            "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}, data
 
 
 class _Learner:
@@ -371,7 +384,8 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                   encoder: str = "small-cnn", seed: int = 0, perturb: float = 0.0,
                   face_goal: bool = True, inside_steps: int = 0, command: str | None = None,
                   progress: bool = True, learner: str | None = None, expert_share: float = 0.0,
-                  skip_houses: int = 0, camera: dict | None = None) -> "DemoSet":
+                  skip_houses: int = 0, camera: dict | None = None, backend: str = "local",
+                  address: str | None = None) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`.
 
     `camera`: Benchmark.camera's keywords (preset=NAME and CameraSpec fields) for another
@@ -380,8 +394,17 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     With `learner` (a checkpoint), a DAgger round: the learner drives and the expert labels
     (experts.run_expert_episode's driver), with `expert_share` of the free steps run by the
     expert. `skip_houses` starts at the split's house of that number, so a round can use
-    houses no earlier demos saw."""
-    _check_collect_options(episodes, per_house, workers, perturb, expert_share, learner, skip_houses)
+    houses no earlier demos saw.
+
+    `backend` "ray": the houses run as Ray tasks on the cluster at `address` (None: a local
+    one; "auto": the one `ray start` began), `workers` at a time (None: one per cluster CPU);
+    the shards come back as bytes and this process writes every file."""
+    if backend not in ("local", "ray"):
+        raise RimbenchError(f"demos: backend {backend!r}: expected local or ray")
+    if backend == "ray":
+        import_ray()   # the install hint before any work
+    _check_collect_options(episodes, per_house, 1 if workers is None and backend == "ray" else workers,
+                           perturb, expert_share, learner, skip_houses)
     learner_sha256 = ""
     if learner:
         read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
@@ -412,12 +435,24 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     bar = tqdm(total=episodes, initial=sum(s["episodes"] for s in done.values()),
                desc=f"demos {expert} {benchmark}/{split}", unit="episode", disable=not progress)
     try:
-        for summary in _run_house_jobs(_collect_house, jobs, workers):
+        for summary in _collected(out, jobs, workers, backend, address):
             _record_shard(out, manifest, summary)
             bar.update(summary["episodes"])
     finally:
         bar.close()
     return _finish(out, manifest)
+
+
+def _collected(out: Path, jobs: list, workers, backend: str, address):
+    """Each house's manifest entry as it finishes, its shard written: locally by the worker,
+    on Ray by this process from the bytes the task sends back."""
+    if backend != "ray":
+        yield from _run_house_jobs(_collect_house, jobs, workers)
+        return
+    for summary, data in collect_on_ray(_collect_house_data, jobs, actors=workers,
+                                        address=address):
+        atomic_write_bytes(out / "shards" / summary["shard"], data)
+        yield summary
 
 
 def _run_house_jobs(worker, jobs: list, workers: int):

@@ -67,7 +67,7 @@ def records(out) -> dict:
             for r in read_episode_results(Path(out) / "episodes.jsonl")}
 
 
-@pytest.mark.parametrize("policy", ["fbe", "random"])
+@pytest.mark.parametrize("policy", ["fbe"])   # random: in the dead-worker test
 def test_ray_gives_the_records_of_one_process(task, tmp_path, ray_cluster, policy):
     one = run(task, policy, tmp_path / "one", workers=1)
     on_ray = run(task, policy, tmp_path / "ray", backend="ray", workers=2)
@@ -87,6 +87,26 @@ def test_a_dead_worker_reruns_its_episode_once(task, tmp_path, ray_cluster):
     ids = [json.loads(line)["episode_id"] for line in lines]
     assert sorted(ids) == sorted(plain) and len(ids) == len(set(ids))
     assert records(out) == plain
+
+
+@pytest.mark.slow
+def test_demos_on_ray_are_the_local_ones(tmp_path, ray_cluster, encoder_file):
+    import numpy as np
+
+    from rimbench.training.demos import collect_demos
+
+    options = dict(benchmark="objectnav-habitat", split="val", episodes=2, per_house=2,
+                   expert="shortest", encoder=encoder_file, progress=False)
+    local = collect_demos(tmp_path / "local", **options)
+    on_ray = collect_demos(tmp_path / "ray", backend="ray", workers=2, **options)
+    shards = sorted(p.name for p in (tmp_path / "local" / "shards").iterdir())
+    assert len(shards) == 1 and shards == sorted(p.name for p in (tmp_path / "ray" /
+                                                                  "shards").iterdir())
+    for name in shards:
+        a, b = (np.load(tmp_path / d / "shards" / name) for d in ("local", "ray"))
+        assert sorted(a.files) == sorted(b.files)
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert on_ray.stats() == local.stats()
 
 
 def test_shards_merge_into_the_unsharded_run(task, tmp_path):
