@@ -38,26 +38,24 @@ __all__ = ["evaluate"]
 
 
 def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split: str = "val",
-             episodes: int | None = None, workers: int = 1, camera: dict | None = None,
-             seed: int = 0, out: str | Path | None = None,
-             episode_file: str | Path | None = None, plots: int = 4, video: bool = False,
-             progress: bool = True, policy_kwargs: dict | None = None,
-             oracle_stop: bool = False, camera_mismatch: str = "refuse",
-             backend: str = "local", address: str | None = None,
+             episodes: int | None = None, workers: int | None = 1, camera: dict | None = None,
+             seed: int = 0, out: str | Path | None = None, episode_file: str | Path | None = None,
+             plots: int = 4, video: bool = False, progress: bool = True,
+             policy_kwargs: dict | None = None, oracle_stop: bool = False,
+             camera_mismatch: str = "refuse", backend: str = "local", address: str | None = None,
              shard: str | tuple[int, int] | None = None) -> dict:
     """Run `policy` on a benchmark split and write resumable results; returns the summary.
 
     Arguments
         policy         a registered policy name (random, oracle, fbe, rim, gru, episodic) or
                        a 'package.module:Class' path.
-        benchmark      a shipped benchmark's name, the path of a benchmark TOML, or a
-                       Benchmark.
+        benchmark      a shipped benchmark's name, a benchmark TOML's path, or a Benchmark.
         split          the split whose episodes are run ("val", "test", ...).
         episodes       only the split's first `episodes` episodes (None: all of them).
         workers        1: one env in this process. More: a gymnasium AsyncVectorEnv of that
                        many spawned workers, each on a contiguous share of the episodes.
-                       Per-episode results do not depend on it. With backend "ray": the
-                       number of Ray actors (None: one per CPU of the cluster).
+                       Per-episode results do not depend on it. On Ray: the actors (None:
+                       one per CPU of the cluster).
         camera         Benchmark.camera's keywords: preset=NAME (any robot's preset the
                        benchmark's robot can carry) and CameraSpec field overrides
                        ({"width": 320, "tilt_deg": -30, ...}).
@@ -77,13 +75,11 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
         camera_mismatch  "refuse": a policy that knows its training camera (a checkpoint's
                        demo config) evaluated under another is an error naming both; "warn":
                        run it, warn on stderr, record the differing fields in run.json.
-        backend        "local" (this machine, `workers`) or "ray": the episodes run on the
-                       Ray cluster at `address` (None: a local one; "auto": the one `ray
-                       start` began), a policy at batch 1 per actor (distributed.py);
-                       this process still writes every file. Needs rimbench[ray].
-        shard          "i/n": only the i-th of n contiguous blocks of the selected episodes
-                       (records keep their index in the whole selection); run.json records
-                       it, and `rimbench merge` (distributed.merge_shards) joins the shards.
+        backend        "local", or "ray" (rimbench[ray]): episodes on the Ray cluster at
+                       `address` (None: a local one; "auto": `ray start`'s), a policy at
+                       batch 1 per actor; this process writes every file (distributed.py).
+        shard          "i/n": only the i-th of n contiguous blocks of the selected episodes,
+                       recorded in run.json; `rimbench merge` joins the shards' folders.
 
     What it writes into `out`
         run.json        before the first episode: the run's identity (benchmark and task
@@ -106,38 +102,27 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
     "counts", "overall" and "per_category" ({metric: {"mean", "ci_low", "ci_high", "n"}}).
     """
     bench = benchmark if isinstance(benchmark, Benchmark) else get_benchmark(benchmark)
-    _check_counts(episodes, workers, plots, backend)
-    shard = parse_shard(shard)
-    if video and backend == "ray":
-        raise RimbenchError("--video runs with --backend local only (the frames are drawn by "
-                            "the process that writes the folder)")
+    _check_counts(episodes, workers, plots, backend, video)
     camera_spec = _run_camera(bench, camera, camera_mismatch)
     episode_path, episode_set = _episode_set(bench, split, episode_file)
-    selected = episode_set.episodes[:episodes] if episodes is not None else episode_set.episodes
-    if not selected:
-        raise RimbenchError(f"{episode_path} holds no episodes")
-    chosen = shard_items(list(enumerate(selected)), shard)
-    if not chosen:
-        raise RimbenchError(f"shard {shard[0]}/{shard[1]} of {len(selected)} episodes is empty; "
-                            f"use fewer shards")
-    shard_info = None if shard is None else {"index": shard[0], "count": shard[1],
-                                             "episodes": len(selected)}
-    policy_kwargs = dict(policy_kwargs or {})
-    if oracle_stop:
-        _check_own_stop(policy)
-        policy_kwargs["own_stop"] = False
+    chosen, shard_info = _chosen(episode_path, episode_set, episodes, parse_shard(shard))
+    policy_kwargs = _policy_kwargs(policy, policy_kwargs, oracle_stop)
     out = Path(out) if out is not None else default_out(bench, split, str(policy), seed)
     run_info = new_run_info(bench, split, episode_set, episode_path, policy, policy_kwargs,
                             camera_spec, seed, oracle_stop, shard_info)
-    check_out(out, run_info)   # before creating anything: a foreign directory stays as it is
-    check_writable(out, what="results folder")
-    out.mkdir(parents=True, exist_ok=True)
+    _make_folder(out, run_info)
     with DirectoryLock(out):
         old_info = check_out(out, run_info)   # again, now that no other run can write here
         envs = EnvSpec(bench, split, camera_spec, episode_set, episode_path)
-        engine = _Engine(backend, workers, address)
-        return _evaluate_locked(policy, envs, chosen, engine, seed, out, plots, video,
-                                progress, policy_kwargs, run_info, old_info, camera_mismatch)
+        return _evaluate_locked(policy, envs, chosen, _Engine(backend, workers, address), seed,
+                                out, plots, video, progress, policy_kwargs, run_info, old_info,
+                                camera_mismatch)
+
+
+def _make_folder(out: Path, run_info: dict) -> None:
+    check_out(out, run_info)   # before creating anything: a foreign directory stays as it is
+    check_writable(out, what="results folder")
+    out.mkdir(parents=True, exist_ok=True)
 
 
 def _run_camera(bench: Benchmark, camera: dict | None, camera_mismatch: str) -> CameraSpec:
@@ -158,11 +143,30 @@ class _Engine:
     address: str | None = None
 
 
-def _check_counts(episodes, workers, plots, backend: str = "local") -> None:
+def _chosen(episode_path: Path, episode_set: EpisodeSet, episodes: int | None,
+            shard: tuple[int, int] | None) -> tuple[list[tuple[int, Episode]], dict | None]:
+    """The (index, episode) pairs this run is for (the first `episodes`, of them the
+    shard's block), and run.json's shard field (None unsharded)."""
+    selected = episode_set.episodes[:episodes] if episodes is not None else episode_set.episodes
+    if not selected:
+        raise RimbenchError(f"{episode_path} holds no episodes")
+    chosen = shard_items(list(enumerate(selected)), shard)
+    if not chosen:
+        raise RimbenchError(f"shard {shard[0]}/{shard[1]} of {len(selected)} episodes is empty; "
+                            f"use fewer shards")
+    if shard is None:
+        return chosen, None
+    return chosen, {"index": shard[0], "count": shard[1], "episodes": len(selected)}
+
+
+def _check_counts(episodes, workers, plots, backend: str = "local", video: bool = False) -> None:
     if backend not in BACKENDS:
         raise RimbenchError(f"backend {backend!r}: expected one of {', '.join(BACKENDS)}")
     if backend == "ray":
         import_ray()   # the one-line install hint now, before a folder is made
+        if video:
+            raise RimbenchError("--video runs with --backend local only (the frames are drawn "
+                                "by the process that writes the folder)")
     if episodes is not None and (int(episodes) != episodes or episodes < 1):
         raise RimbenchError(f"episodes must be a positive number of episodes, got {episodes!r}")
     if (workers is not None or backend == "local") and \
@@ -186,6 +190,14 @@ def _episode_set(bench: Benchmark, split: str, episode_file) -> tuple[Path, Epis
     if episode_set.split != split:
         raise RimbenchError(f"{episode_path} holds the '{episode_set.split}' split, not '{split}'")
     return episode_path, episode_set
+
+
+def _policy_kwargs(policy: str, policy_kwargs: dict | None, oracle_stop: bool) -> dict:
+    kwargs = dict(policy_kwargs or {})
+    if oracle_stop:
+        _check_own_stop(policy)
+        kwargs["own_stop"] = False
+    return kwargs
 
 
 def _check_own_stop(policy: str) -> None:
