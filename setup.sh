@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Sets rimbench up on a fresh machine: the system libraries for headless rendering, a virtual
 # environment in .venv, the CPU build of torch, the exact versions of requirements.lock, then
-# rimbench itself (a regular, non-editable install). The lock holds the test tools too;
-# `--test` is accepted for the README's test command.
+# rimbench itself (a regular, non-editable install). The lock holds the test tools and Ray
+# (the rimbench[ray] extra: `--backend ray`, whose tests run with the suite) too; `--test` is
+# accepted for the README's test command.
 #
 # GPU users: install your CUDA build of torch into .venv first (for example
 # `.venv/bin/pip install torch --index-url https://download.pytorch.org/whl/cu128`); an
@@ -38,6 +39,6 @@ if .venv/bin/python -c 'import platform, sys; sys.exit(sys.version_info[:2] != (
   "${pip[@]}" install --no-deps .
 else
   echo "setup: requirements.lock is for CPython 3.11 on x86_64; installing from pyproject.toml's ranges"
-  "${pip[@]}" install ".[test]"
+  "${pip[@]}" install ".[test,ray]"
 fi
 echo "setup: rimbench installed in $(pwd)/.venv"
