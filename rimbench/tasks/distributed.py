@@ -331,6 +331,8 @@ def merge_shards(out: str | Path, shard_dirs: list, allow_missing: bool = False)
 
 
 def _shard_info(directory: Path) -> dict:
+    if not (directory / RUN_FILE).is_file():
+        raise RimbenchError(f"merge: {directory} is not a results folder (no {RUN_FILE})")
     info = read_json(directory / RUN_FILE)
     shard = info.get("shard")
     if not isinstance(shard, dict) or not {"index", "count", "episodes"} <= set(shard):
