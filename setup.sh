@@ -2,7 +2,8 @@
 # Sets rimbench up on a fresh machine: the system libraries for headless rendering, a virtual
 # environment in .venv, the CPU build of torch, the exact versions of requirements.lock, then
 # rimbench itself (a regular, non-editable install). The lock holds the test tools and Ray
-# (the rimbench[ray] extra: `--backend ray`, whose tests run with the suite) too; `--test` is
+# (the rimbench[ray] extra: `--backend ray`, whose tests run with the suite) and imageio-ffmpeg
+# (the rimbench[video] extra: H.264 episode videos) too; `--test` is
 # accepted for the README's test command.
 #
 # GPU users: install your CUDA build of torch into .venv first (for example
@@ -39,6 +40,6 @@ if .venv/bin/python -c 'import platform, sys; sys.exit(sys.version_info[:2] != (
   "${pip[@]}" install --no-deps .
 else
   echo "setup: requirements.lock is for CPython 3.11 on x86_64; installing from pyproject.toml's ranges"
-  "${pip[@]}" install ".[test,ray]"
+  "${pip[@]}" install ".[test,ray,video]"
 fi
 echo "setup: rimbench installed in $(pwd)/.venv"
