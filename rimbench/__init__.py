@@ -8,6 +8,8 @@ GL_BACKEND = _select_backend()
 __version__ = "0.1.0"
 
 ENV_ID = "rimbench/ObjectNav-v0"
+# the velocity base with a Box action (forward m/s, yaw rad/s, stop): docs/velocity-base.md
+CONTINUOUS_ENV_ID = "rimbench/ObjectNavContinuous-v0"
 
 
 def _register_envs() -> None:
@@ -18,6 +20,8 @@ def _register_envs() -> None:
 
     if ENV_ID not in gymnasium.registry:
         gymnasium.register(id=ENV_ID, entry_point="rimbench.tasks.env:make")
+    if CONTINUOUS_ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=CONTINUOUS_ENV_ID, entry_point="rimbench.tasks.env:make_continuous")
 
 
 _register_envs()

@@ -13,3 +13,9 @@ WORLD_VISUAL_GROUP = 0
 ROBOT_VISUAL_GROUP = 1
 # Hidden collision-only geometry.
 COLLISION_GROUP = 3
+
+# The velocity base's own model (sim/base.py): the house's static collision geoms touch only
+# the base's footprint hull. Static-static pairs never collide (MuJoCo skips two geoms that
+# are both welded to the world).
+BASE_STATIC_CONTYPE, BASE_STATIC_CONAFFINITY = 1, 0
+BASE_HULL_CONTYPE, BASE_HULL_CONAFFINITY = 0, 1

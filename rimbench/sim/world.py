@@ -18,6 +18,8 @@ import rimbench  # noqa: F401  (GL backend before mujoco)
 from rimbench.errors import RimbenchError
 from rimbench.robots.embodiment import LIDAR_SITE_PREFIX, Embodiment, get_embodiment
 from rimbench.scenes.empty_room import empty_room
+from rimbench.scenes.house import FLOOR_BAND
+from rimbench.sim.base import PlanarBase, VelocityBaseConfig, static_collision_geoms
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.contact import ROBOT_CONTYPE
 
@@ -116,6 +118,30 @@ class World:
         for name, value in (("base_x", x), ("base_y", y), ("base_yaw", yaw)):
             self.data.qpos[self.model.jnt_qposadr[self.joint_id(name)]] = value
         self._update_poses()
+
+    def base_mass(self) -> float:
+        """The whole robot's mass (kg): what the base servo accelerates."""
+        return float(self.model.body_subtreemass[self.model.jnt_bodyid[self.joint_id("base_x")]])
+
+    def velocity_base(self, config: VelocityBaseConfig) -> PlanarBase:
+        """The physics-driven base for this world (sim/base.py): the robot's navigability
+        footprint (radius, from FLOOR_BAND to its height) on planar joints, against the
+        world's static collision geoms that reach into that band. The robot's own geoms,
+        arms and wheels included, are left out, and so is the floor."""
+        model, data = self.model, self.data
+        mujoco.mj_kinematics(model, data)
+        robot = model.geom_contype == ROBOT_CONTYPE
+        solid = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        static = model.body_weldid[model.geom_bodyid] == 0
+        band = (FLOOR_BAND, self.embodiment.height)
+        statics = [g for g in static_collision_geoms(model, data,
+                                                     np.flatnonzero(solid & static & ~robot))
+                   if g.z_range[1] > band[0] and g.z_range[0] < band[1]]
+        lidar_z = config.lidar_height
+        if self._lidar:   # the robot's own scan plane
+            lidar_z = float(data.site_xpos[model.sensor_objid[self._lidar[0]]][2])
+        return PlanarBase(statics, self.embodiment.radius, band, self.base_mass(), lidar_z,
+                          config)
 
     def _update_poses(self) -> None:
         """Body, geom and camera poses for the current qpos (all rendering needs; no contacts)."""

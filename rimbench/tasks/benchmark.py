@@ -4,7 +4,10 @@ TaskRules holds the task's numbers and their defaults (Habitat's ObjectNav rules
 card §1); a Benchmark and the PolicyContext a policy gets both carry them. The camera is a
 preset name (`camera = "habitat"`) or a `[camera]` table of CameraSpec fields over a preset
 (docs/cameras.md); `Benchmark.camera` resolves it, and `recorded_camera` reads a camera back
-from a file that recorded one, or did not yet.
+from a file that recorded one, or did not yet. `base = "teleport"` (the default: Habitat's
+instant steps) or `"velocity"` (a physics-driven base, sim/base.py) with an optional
+`[velocity_base]` table of VelocityBaseConfig fields says how the actions move the robot
+(docs/velocity-base.md).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from rimbench.errors import RimbenchError
 from rimbench.resources import data_path
 from rimbench.robots.embodiment import Embodiment, get_embodiment
 from rimbench.scenes.categories import HM3D_CATEGORIES, MP3D_CATEGORIES
+from rimbench.sim.base import BASE_KINDS, VelocityBaseConfig
 from rimbench.sim.camera import CameraFieldError, CameraSpec, default_preset
 
 if sys.version_info >= (3, 11):
@@ -72,6 +76,8 @@ class Benchmark(TaskRules):
     episodes: dict = field(default_factory=dict)
     path: Path | None = None
     camera_fields: dict = field(default_factory=dict)   # the TOML's [camera] fields over the preset
+    base: str = "teleport"            # how actions move the robot: "teleport" or "velocity"
+    velocity_base: VelocityBaseConfig = field(default_factory=VelocityBaseConfig)
 
     @property
     def embodiment(self) -> Embodiment:
@@ -157,12 +163,20 @@ def get_benchmark(name: str = DEFAULT_BENCHMARK) -> Benchmark:
     if categories not in CATEGORY_SETS:
         raise RimbenchError(f"{path}: unknown category set '{categories}'; expected one of "
                             f"{', '.join(CATEGORY_SETS)}")
+    base = spec.pop("base", "teleport")
+    if base not in BASE_KINDS:
+        raise RimbenchError(f"{path}: base = {base!r}; expected one of {', '.join(BASE_KINDS)}")
+    velocity = spec.pop("velocity_base", {})
+    if not isinstance(velocity, dict):
+        raise RimbenchError(f"{path}: velocity_base = {velocity!r}: a [velocity_base] table")
+    velocity = VelocityBaseConfig.from_dict(velocity, f"{path}: [velocity_base]")
     try:
         robot = spec.pop("robot")
         preset, fields, size = _camera_entry(path, spec.pop("camera"), robot, spec)
         benchmark = Benchmark(name=spec.pop("name"), robot=robot, camera_preset=preset,
                               width=size[0], height=size[1], camera_fields=fields,
-                              categories=CATEGORY_SETS[categories], path=path, **spec)
+                              categories=CATEGORY_SETS[categories], path=path, base=base,
+                              velocity_base=velocity, **spec)
     except (KeyError, TypeError) as exc:
         raise RimbenchError(f"{path}: bad benchmark definition: {exc}") from None
     _check_camera_entry(path, benchmark)

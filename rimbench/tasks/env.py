@@ -9,7 +9,16 @@ truncates it. Observations: `rgb` (H, W, 3) uint8, `depth` (H, W, 1) float32 met
 `gps` (2) the position relative to the start in the start's frame (forward, left),
 `compass` (1) the heading relative to the start in [-pi, pi], `objectgoal` (1) the category
 id, and optionally `semantic` (H, W, 1) int32 category id per pixel (-1: none) and
-`expert_action` (1) what the shortest-path follower would do. `info` carries the metrics. The robot-side contract of these observations
+`expert_action` (1) what the shortest-path follower would do. `info` carries the metrics,
+and what the step did to the base: `moved_m` (distance between the positions before and
+after it), `turned_deg` (signed heading change) and `blocked` (a move or turn that achieved
+under half of its commanded 0.25 m / 30 deg: the learned policies' collision rule).
+
+`base="velocity"` (or the benchmark TOML's `base`) drives the base by MuJoCo physics instead
+of teleporting it (rimbench.sim.base, docs/velocity-base.md): the same discrete actions run
+as 0.2 m/s / 0.2 rad/s velocity commands until done or stopped by contact, and
+`continuous=True` (`rimbench/ObjectNavContinuous-v0`) takes a Box action (forward m/s, yaw
+rad/s, stop flag) held for one control period per step. The robot-side contract of these observations
 (units, frames, ranges, invalid values) is `rimbench.deploy.contract.Contract`, documented
 in docs/robot-interface.md.
 """
@@ -19,6 +28,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import signal
+import zlib
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -29,6 +39,7 @@ import rimbench
 from rimbench.errors import RimbenchError
 from rimbench.scenes.house import House, house_for_scene
 from rimbench.scenes.navigability import GeodesicField, segment_is_navigable
+from rimbench.sim.base import BASE_KINDS, Motion, WheelOdometry
 from rimbench.sim.camera import CameraSpec
 from rimbench.sim.render import Renderer
 from rimbench.sim.world import World
@@ -39,6 +50,9 @@ from rimbench.tasks.expert import ShortestPathFollower, wrap_angle
 from rimbench.tasks.metrics import StepState, default_measures
 
 ENV_ID = rimbench.ENV_ID
+CONTINUOUS_ENV_ID = rimbench.CONTINUOUS_ENV_ID
+# the actions that move or turn the base (a blocked one is a collision)
+POSE_ACTIONS = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
 
 
 @dataclass(frozen=True)
@@ -84,7 +98,8 @@ class ObjectNavEnv(gym.Env):
     def __init__(self, benchmark: str | Benchmark = "objectnav-tiago", split: str = "val",
                  camera: CameraSpec | dict | None = None, episodes=None, semantic: bool = False,
                  expert: bool = False, render_mode: str | None = None, lidar: bool = False,
-                 reward: Reward | dict | None = None):
+                 reward: Reward | dict | None = None, base: str | None = None,
+                 base_options: dict | None = None, continuous: bool = False):
         try:
             self.reward = reward if isinstance(reward, Reward) else Reward(**(reward or {}))
         except TypeError as exc:
@@ -118,11 +133,37 @@ class ObjectNavEnv(gym.Env):
         if self.lidar:
             obs["lidar"] = spaces.Box(0.0, np.inf, (self.embodiment.lidar.rays,), np.float32)
         self.observation_space = spaces.Dict(obs)
-        self.action_space = spaces.Discrete(NUM_ACTIONS)
+        self._configure_base(base, base_options, continuous)
         self._scene_id: str | None = None
         self._next_episode = 0
         self.episode: Episode | None = None
         self._noise_rng = np.random.default_rng(0)
+
+    def _configure_base(self, base: str | None, options: dict | None, continuous: bool) -> None:
+        """The base kind, its settings, the action space and the step budget."""
+        self.base_kind = base if base is not None else self.benchmark.base
+        if self.base_kind not in BASE_KINDS:
+            raise RimbenchError(f"base = {self.base_kind!r}; expected one of {', '.join(BASE_KINDS)}")
+        self.base_config = self.benchmark.velocity_base
+        if options:
+            self.base_config = self.base_config.replace(**options)
+        if continuous and self.base_kind != "velocity":
+            raise RimbenchError("continuous actions need base='velocity' (a teleported base has "
+                                "no velocities to command)")
+        self.continuous = bool(continuous)
+        self.max_steps = self.benchmark.max_steps
+        self.odometry = (WheelOdometry(self.base_config) if self.base_kind == "velocity"
+                         and self.base_config.odometry == "wheel" else None)
+        if not continuous:
+            self.action_space = spaces.Discrete(NUM_ACTIONS)
+            return
+        c = self.base_config
+        self.action_space = spaces.Box(np.array([-c.linear_speed, -c.angular_speed, 0.0], np.float32),
+                                       np.array([c.linear_speed, c.angular_speed, 1.0], np.float32),
+                                       dtype=np.float32)
+        # the discrete budget's time: max_steps moves of forward_step at linear_speed
+        seconds = self.benchmark.max_steps * self.benchmark.forward_step / c.linear_speed
+        self.max_steps = math.ceil(seconds * c.control_hz - 1e-9)
 
     # -- scene -----------------------------------------------------------------------------
     def _load_scene(self, scene_id: str) -> None:
@@ -135,6 +176,8 @@ class ObjectNavEnv(gym.Env):
         self.house = house
         self.world = World(self.camera, embodiment=self.embodiment, scene=house.mjcf_model())
         self.renderer = Renderer(self.world.model, self.camera.width, self.camera.height)
+        self.base = (self.world.velocity_base(self.base_config) if self.base_kind == "velocity"
+                     else None)
         self.nav = house.navmesh(self.embodiment.radius, self.embodiment.height)
         self._geom_category = geom_category_map(house, self.world.model, self.categories)
         self._scene_id = scene_id
@@ -173,9 +216,16 @@ class ObjectNavEnv(gym.Env):
         self._position, self._yaw = self._start.copy(), self._start_yaw
         self.world.place_camera(self.camera)   # tilt back to the camera's own
         self.world.set_base_pose(*self._position, self._yaw)
+        if self.base is not None:
+            self.base.set_pose(*self._position, self._yaw)
+        if self.odometry is not None:   # its drift: from the odometry seed and the episode id
+            self.odometry.reset((*self._start, self._start_yaw), zlib.crc32(episode.episode_id.encode()))
+        self._reported = (self._position.copy(), self._yaw)
         self._steps = 0
+        self._last = {"moved_m": 0.0, "turned_deg": 0.0, "blocked": False}
         self.measures = default_measures(self.benchmark.success_distance)
-        self.measures.reset(self._state(stop=False, collided=False))
+        self.measures.reset(self._state(stop=False, collided=False,
+                                        contact=None if self.base is None else False))
         return self._observation(), self._info()
 
     def _checked_action(self, action) -> Action:
@@ -195,36 +245,109 @@ class ObjectNavEnv(gym.Env):
     def step(self, action):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        action = self._checked_action(action)
-        collided = False
-        if action == Action.MOVE_FORWARD:
-            target = self._position + self.benchmark.forward_step * np.array(
-                [math.cos(self._yaw), math.sin(self._yaw)])
-            if segment_is_navigable(self.nav, self._position, target):
-                self._position = target
-            else:
-                collided = True
-        elif action in (Action.TURN_LEFT, Action.TURN_RIGHT):
-            sign = 1.0 if action == Action.TURN_LEFT else -1.0
-            self._yaw = wrap_angle(self._yaw + sign * math.radians(self.benchmark.turn_angle_deg))
-        elif action in (Action.LOOK_UP, Action.LOOK_DOWN):
+        before = (self._position.copy(), self._yaw)
+        if self.continuous:
+            linear, angular, stop = self._checked_command(action)
+            motion = self._drive(linear, angular) if not stop else None
+        else:
+            action = self._checked_action(action)
+            stop = action == Action.STOP
+            motion = self._act(action)
+        self.world.set_base_pose(*self._position, self._yaw)
+        collided = self._record_motion(before, None if self.continuous else action)
+        contact = None
+        if motion is not None:   # a bump counts, and so does a blocked push into a wall touched
+            contact = motion.new_contact or (collided and bool(motion.touched))
+            collided = collided or (self.continuous and motion.new_contact)
+        elif self.base is not None:
+            contact = False
+        self._steps += 1
+        previous = self.measures.values()["distance_to_goal"]
+        self.measures.update(self._state(stop=stop, collided=collided, contact=contact))
+        values = self.measures.values()
+        reward = (self.reward.slack_reward
+                  + self.reward.distance_scale * (previous - values["distance_to_goal"])
+                  + self.reward.success_reward * values["success"])   # success needs stop
+        unseen = bool(motion is not None and motion.unseen_contact
+                      and self.base_config.end_on_unseen_contact)
+        terminated = stop or unseen
+        truncated = not terminated and self._steps >= self.max_steps
+        info = self._info()
+        if self.base is not None:
+            info.update(sim_seconds=motion.seconds if motion is not None else 0.0,
+                        contact=bool(contact), unseen_contact=bool(motion and motion.unseen_contact),
+                        ended_by_unseen_contact=unseen)
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def _act(self, action: Action) -> Motion | None:
+        """Carry out a discrete action: teleport the pose, or drive the velocity base."""
+        if action in (Action.LOOK_UP, Action.LOOK_DOWN):
             sign = 1.0 if action == Action.LOOK_UP else -1.0
             tilt = self.world.camera_tilt_deg() + sign * self.benchmark.tilt_angle_deg
             lo, hi = self.world.tilt_range_deg()
             if lo - 1e-6 <= tilt <= hi + 1e-6:   # beyond the joint's range: nothing happens
                 self.world.set_tilt_deg(tilt)
-        self.world.set_base_pose(*self._position, self._yaw)
-        self._steps += 1
-        stop = action == Action.STOP
-        previous = self.measures.values()["distance_to_goal"]
-        self.measures.update(self._state(stop=stop, collided=collided))
-        values = self.measures.values()
-        reward = (self.reward.slack_reward
-                  + self.reward.distance_scale * (previous - values["distance_to_goal"])
-                  + self.reward.success_reward * values["success"])   # success needs stop
-        terminated = stop
-        truncated = not stop and self._steps >= self.benchmark.max_steps
-        return self._observation(), float(reward), terminated, truncated, self._info()
+            return None
+        if action not in POSE_ACTIONS:
+            return None
+        turn = math.radians(self.benchmark.turn_angle_deg)
+        if self.base is not None:
+            motion = (self.base.move(self.benchmark.forward_step) if action == Action.MOVE_FORWARD
+                      else self.base.turn(turn if action == Action.TURN_LEFT else -turn))
+            x, y, self._yaw = self.base.pose()
+            self._position = np.array([x, y])
+            return motion
+        if action == Action.MOVE_FORWARD:
+            target = self._position + self.benchmark.forward_step * np.array(
+                [math.cos(self._yaw), math.sin(self._yaw)])
+            if segment_is_navigable(self.nav, self._position, target):
+                self._position = target
+        else:
+            sign = 1.0 if action == Action.TURN_LEFT else -1.0
+            self._yaw = wrap_angle(self._yaw + sign * turn)
+        return None
+
+    def _drive(self, linear: float, angular: float) -> Motion:
+        """One control period of a continuous command."""
+        motion = self.base.drive(linear, angular)
+        x, y, self._yaw = self.base.pose()
+        self._position = np.array([x, y])
+        return motion
+
+    def _record_motion(self, before, action: Action | None) -> bool:
+        """What the step did to the pose (info's moved_m, turned_deg, blocked), the odometry's
+        update, and whether a move or turn was blocked: it achieved under half of what it was
+        commanded (the teleported base: exactly the moves it refused)."""
+        moved = float(np.hypot(*(self._position - before[0])))
+        turned = math.degrees(wrap_angle(self._yaw - before[1]))
+        blocked = False
+        if action == Action.MOVE_FORWARD:
+            blocked = moved < 0.5 * self.benchmark.forward_step
+        elif action in (Action.TURN_LEFT, Action.TURN_RIGHT):
+            blocked = abs(turned) < 0.5 * self.benchmark.turn_angle_deg
+        self._last = {"moved_m": moved, "turned_deg": turned, "blocked": blocked}
+        if self.odometry is not None:
+            estimate = self.odometry.update((*before[0], before[1]), (*self._position, self._yaw))
+            self._reported = (estimate[:2], float(estimate[2]))
+        else:
+            self._reported = (self._position.copy(), self._yaw)
+        return blocked
+
+    def _checked_command(self, action) -> tuple[float, float, bool]:
+        """(forward m/s, yaw rad/s, stop) of a continuous action: three finite numbers, the
+        velocities clipped to the action space's bounds (as RL wrappers expect), stop when
+        the flag is over 0.5."""
+        try:
+            value = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            value = None
+        if value is None or value.shape != (3,) or not np.isfinite(value).all():
+            raise RimbenchError(f"action {action!r} is not in the action space "
+                                f"{self.action_space}: expected 3 finite numbers (forward m/s, "
+                                f"yaw rad/s, stop flag)")
+        low, high = self.action_space.low, self.action_space.high
+        linear, angular = np.clip(value[:2], low[:2], high[:2])
+        return float(linear), float(angular), bool(value[2] > 0.5)
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -237,10 +360,10 @@ class ObjectNavEnv(gym.Env):
             self.renderer = None
 
     # -- helpers -------------------------------------------------------------------------------
-    def _state(self, stop: bool, collided: bool) -> StepState:
+    def _state(self, stop: bool, collided: bool, contact: bool | None = None) -> StepState:
         return StepState(position=self._position.copy(),
                          distance_to_goal=float(self.goal_field.distance_at(self._position)),
-                         called_stop=stop, collided=collided, step=self._steps)
+                         called_stop=stop, collided=collided, step=self._steps, contact=contact)
 
     def _observation(self) -> dict:
         frame = self.renderer.render(self.world.data, self.world.camera_id,
@@ -249,10 +372,11 @@ class ObjectNavEnv(gym.Env):
                                      segmentation=self.semantic)
         self._last_rgb = frame.rgb
         c, s = math.cos(self._start_yaw), math.sin(self._start_yaw)
-        dx, dy = self._position - self._start
+        position, yaw = self._reported   # the true pose, or the wheel odometry's estimate
+        dx, dy = position - self._start
         obs = {"rgb": frame.rgb, "depth": frame.depth[..., None],
                "gps": np.array([c * dx + s * dy, -s * dx + c * dy], dtype=np.float32),
-               "compass": np.array([wrap_angle(self._yaw - self._start_yaw)], dtype=np.float32),
+               "compass": np.array([wrap_angle(yaw - self._start_yaw)], dtype=np.float32),
                "objectgoal": np.array([self.categories.index(self.episode.object_category)],
                                       dtype=np.int64)}
         if self.semantic:
@@ -271,7 +395,7 @@ class ObjectNavEnv(gym.Env):
         info.update(episode_id=self.episode.episode_id, scene_id=self.episode.scene_id,
                     object_category=self.episode.object_category,
                     position=self._position.tolist(), heading=float(self._yaw),
-                    tilt_deg=float(self.world.camera_tilt_deg()))
+                    tilt_deg=float(self.world.camera_tilt_deg()), **self._last)
         return info
 
     # Privileged state for plots and the oracle, not part of the observation.
@@ -285,6 +409,15 @@ def make(**kwargs) -> gym.Env:
     wrappers see the step budget in `env.spec.max_episode_steps`."""
     env = ObjectNavEnv(**kwargs)
     return gym.wrappers.TimeLimit(env, env.benchmark.max_steps)
+
+
+def make_continuous(**kwargs) -> gym.Env:
+    """`rimbench/ObjectNavContinuous-v0`: the env on the velocity base with the Box action
+    (forward m/s, yaw rad/s, stop flag), one control period per step, under a TimeLimit of
+    the discrete budget's time in control periods."""
+    kwargs.setdefault("base", "velocity")
+    env = ObjectNavEnv(continuous=True, **kwargs)
+    return gym.wrappers.TimeLimit(env, env.max_steps)
 
 
 def make_worker_env(benchmark, split, camera, episodes, semantic, expert, lidar=False) -> ObjectNavEnv:

@@ -28,7 +28,10 @@ Definitions (habitat-lab `habitat/tasks/nav/nav.py`; d_t, p_t in metres):
                     code's diagnostic; not a habitat measure).
 - steps             number of actions taken (updates since reset), `stop` included
                     (habitat's NumStepsMeasure counts the same way).
-- collisions        number of steps whose action collided (habitat's Collisions "count").
+- collisions        number of steps whose action collided (habitat's Collisions "count"):
+                    with the teleported base a blocked move; with the velocity base a step
+                    in which the base's hull came into contact with an obstacle (a bump,
+                    whether or not the move was then blocked; sim/base.py).
 
 d_0 == 0 (the agent starts on a view point). Habitat has no guard: `d_0 / max(d_0, p)`
 divides 0.0 by 0.0 and raises ZeroDivisionError on the first update (at reset), and SoftSPL
@@ -76,6 +79,9 @@ class StepState:
     called_stop: bool  # the action of this step was `stop`
     collided: bool  # the action of this step was blocked
     step: int  # actions taken so far
+    # the base touched an obstacle during this step (the velocity base's contacts); None: the
+    # base has no contacts (teleported) and a blocked action is the collision
+    contact: bool | None = None
 
 
 class Measure:
@@ -316,7 +322,8 @@ class Steps(Measure):
 
 @register_measure("Collisions", digits=2)
 class Collisions(Measure):
-    """Number of actions that collided since reset."""
+    """Number of actions that collided since reset: blocked (teleported base) or in contact
+    with an obstacle (velocity base, `StepState.contact`)."""
 
     name = "collisions"
 
@@ -324,7 +331,7 @@ class Collisions(Measure):
         self.value = 0.0
 
     def update(self, state: StepState, measures: dict[str, float]) -> None:
-        if state.collided:
+        if state.collided if state.contact is None else state.contact:
             self.value += 1.0
 
 
