@@ -14,7 +14,7 @@ import torch
 
 from rimbench.tasks.actions import Action
 
-# Actions that move or turn the base: the only ones that can "collide" (pose unchanged).
+# Actions that move or turn the base: the only ones that can "collide" (be blocked).
 POSE_ACTIONS = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
 
 
@@ -54,7 +54,7 @@ def masked_sample(logits, blocked: set[int] | frozenset[int], rng: np.random.Gen
 class CollisionMask:
     """The reference card's collision rule at inference, per environment slot.
 
-    If the last move/turn did not change the pose (a collision), that action is masked to
+    If the last move/turn was blocked (a collision), that action is masked to
     -inf and the next best action is taken from the *same* logits (the model is not run
     again); masks accumulate while collisions continue and reset after a successful move.
     On a collision step the policy wrapper must not advance the step counter or the
@@ -64,11 +64,20 @@ class CollisionMask:
         cm = CollisionMask(num_envs)
         a = cm.choose(i, logits)           # argmax over unblocked actions, remembered
         ...env step...
-        if cm.record(i, moved):            # True: collision -> choose again from the same logits
+        if cm.record_pose(i, before, after):   # True: collision -> choose again, same logits
             a = cm.choose(i, logits)
+
+    Blocked means the move or turn achieved under half of what it was commanded
+    (`blocked_move`, from the gps/compass before and after it): on the teleported base a
+    move either covers forward_step or leaves the pose unchanged, so this is the paper's
+    "pose unchanged"; on the velocity base (docs/velocity-base.md) a move that a wall stops
+    after 5 cm is blocked too. The env reports the same rule from the true pose as
+    info["blocked"]. `record(i, moved)` takes the verdict from elsewhere.
     """
 
-    def __init__(self, num_envs: int = 1):
+    def __init__(self, num_envs: int = 1, forward_step: float = 0.25,
+                 turn_angle_deg: float = 30.0):
+        self.forward_step, self.turn_angle_deg = float(forward_step), float(turn_angle_deg)
         self.blocked: list[set[int]] = [set() for _ in range(num_envs)]
         self.last_action: list[int | None] = [None] * num_envs
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
@@ -106,6 +115,30 @@ class CollisionMask:
             return True
         if a in POSE_ACTIONS:
             self.blocked[index].clear()
+        return False
+
+    def record_pose(self, index: int, before, after) -> bool:
+        """`record` with the displacement rule: the slot's last action was blocked if it
+        achieved under half of its command between the poses (x, y, heading) before and
+        after it (gps and compass)."""
+        a = self.last_action[index]
+        blocked = a in POSE_ACTIONS and self.blocked_move(a, before, after, self.forward_step,
+                                                          self.turn_angle_deg)
+        return self.record(index, not blocked)
+
+    @staticmethod
+    def blocked_move(action: int, before, after, forward_step: float = 0.25,
+                     turn_angle_deg: float = 30.0) -> bool:
+        """Did a move achieve under half of forward_step (distance between the positions),
+        or a turn under half of turn_angle_deg (heading change on the circle)? Other
+        actions are never blocked."""
+        b = [float(v) for v in before]
+        c = [float(v) for v in after]
+        if action == Action.MOVE_FORWARD:
+            return math.hypot(c[0] - b[0], c[1] - b[1]) < 0.5 * forward_step
+        if action in (Action.TURN_LEFT, Action.TURN_RIGHT):
+            turned = abs(math.atan2(math.sin(c[2] - b[2]), math.cos(c[2] - b[2])))
+            return turned < 0.5 * math.radians(turn_angle_deg)
         return False
 
     @staticmethod

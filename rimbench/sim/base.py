@@ -47,6 +47,7 @@ STALL_PERIODS = 3            # control periods in contact without progress: the 
 CONTACT_FRICTION = 0.3       # sliding friction of the hull against walls and furniture
 SERVO_TIME_CONSTANT = 0.02   # s, velocity servo lag below its force limit
 BRAKING_MARGIN = 0.8         # brake along 80% of the acceleration bound: the servo lags a little
+PUSH_FACTOR = 3.0            # servo force limit: this x mass x acceleration bound
 HEADING_GAIN = 5.0           # 1/s: a move steers back to its start heading after a bump
 REST_SPEED = 1e-3            # m/s, rad/s: after an action the base is at rest below this
 
@@ -218,7 +219,10 @@ def _base_spec(statics: list[StaticGeom], radius: float, z_range: tuple[float, f
                              ("yaw", mujoco.mjtJoint.mjJNT_HINGE, [0, 0, 1])):
         body.add_joint(name=name, type=kind, axis=axis)
         rotational = name == "yaw"
-        effort = (inertia * config.angular_accel) if rotational else mass * config.linear_accel
+        # the command ramps at the acceleration bound (PlanarBase._step); the force limit is
+        # what the base can push against an obstacle with
+        effort = PUSH_FACTOR * (inertia * config.angular_accel if rotational
+                                else mass * config.linear_accel)
         gain = (inertia if rotational else mass) / SERVO_TIME_CONSTANT
         actuator = spec.add_actuator(name=name, target=name, trntype=mujoco.mjtTrn.mjTRN_JOINT)
         actuator.set_to_velocity(kv=gain)
@@ -245,6 +249,7 @@ class PlanarBase:
         self.radius = radius
         self.seconds = 0.0          # simulated time since the last set_pose
         self.last_touched: frozenset[int] = frozenset()   # what the previous action touched
+        self.command = (0.0, 0.0)   # the servo's current (forward, yaw rate) target
 
     # -- state -------------------------------------------------------------------------------
     def pose(self) -> np.ndarray:
@@ -258,6 +263,7 @@ class PlanarBase:
         mujoco.mj_forward(self.model, self.data)
         self.seconds = 0.0
         self.last_touched = frozenset()
+        self.command = (0.0, 0.0)
 
     def touching(self) -> set[int]:
         """Static geoms the hull is in contact with now."""
@@ -341,10 +347,19 @@ class PlanarBase:
         return self._motion(start, touched, self.seconds - clock, stalled)
 
     def _step(self, linear: float, angular: float) -> None:
+        """One physics step towards the command (forward m/s, yaw rad/s), which reaches the
+        servo through the acceleration bounds (a ramp in the robot's frame: a per-axis force
+        limit would bend the path while the base speeds up)."""
+        c, dt = self.config, self.config.timestep
+        v = self.command[0] + float(np.clip(linear - self.command[0], -c.linear_accel * dt,
+                                            c.linear_accel * dt))
+        w = self.command[1] + float(np.clip(angular - self.command[1], -c.angular_accel * dt,
+                                            c.angular_accel * dt))
+        self.command = (v, w)
         yaw = self.data.qpos[2]
-        self.data.ctrl[:] = (linear * math.cos(yaw), linear * math.sin(yaw), angular)
+        self.data.ctrl[:] = (v * math.cos(yaw), v * math.sin(yaw), w)
         mujoco.mj_step(self.model, self.data)
-        self.seconds += self.config.timestep
+        self.seconds += dt
 
 
 class WheelOdometry:

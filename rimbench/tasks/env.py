@@ -135,6 +135,7 @@ class ObjectNavEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self._configure_base(base, base_options, continuous)
         self._scene_id: str | None = None
+        self.base = None   # the velocity base of the loaded scene (None: teleported)
         self._next_episode = 0
         self.episode: Episode | None = None
         self._noise_rng = np.random.default_rng(0)
