@@ -7,6 +7,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from rimbench.errors import RimbenchError
 from rimbench.policies.inference import CollisionMask
@@ -163,6 +164,20 @@ def test_velocity_env_moves_turns_and_counts_blocked_contacts(episodes):
     env.close()
 
 
+def test_episode_ends_on_a_contact_the_lidar_cannot_see(episodes):
+    """With the scan plane above every wall (3 m), the first bump is an unseen obstacle."""
+    env = ObjectNavEnv("objectnav-habitat", "val", episodes=episodes, base="velocity",
+                       base_options={"end_on_unseen_contact": True, "lidar_height": 3.0})
+    env.reset(options={"episode_index": 0})
+    for _ in range(120):
+        _, _, terminated, truncated, info = env.step(Action.MOVE_FORWARD)
+        if terminated or truncated:
+            break
+    assert terminated and info["ended_by_unseen_contact"] and info["unseen_contact"]
+    assert info["success"] == 0.0 and info["collisions"] == 1
+    env.close()
+
+
 def test_teleport_env_is_unchanged_by_default(episodes):
     """The default base teleports: moves are exactly forward_step or nothing, a refused move
     is the collision, and info reports the same displacement rule."""
@@ -194,6 +209,7 @@ def test_continuous_env_box_action_and_budget(episodes):
     assert space.shape == (3,) and space.high[:2] == pytest.approx([0.2, 0.2])
     # the discrete budget's time: 500 moves of 0.25 m at 0.2 m/s, in 0.1 s control periods
     assert env.spec.max_episode_steps == inner.max_steps == 6250
+    check_env(inner, skip_render_check=True)
     env.reset(options={"episode_index": 0})
     yaw0 = inner.pose[2]
     for _ in range(6):                          # turning on the spot never touches anything
