@@ -7,12 +7,12 @@ episodes (docs/velocity-base.md).
 
 Speed, in one run, on the first val episode of each benchmark (a generated house): the same
 random action sequence (mostly move_forward, never stop) on the teleported base and on the
-velocity base, then the continuous env (ObjectNavContinuous-v0) driving forward with a
-slight turn. Reported: env steps per second, the simulated seconds those steps stand for,
-and the real-time factor (simulated / wall seconds) of the whole step (render included)
-and of the physics alone. A teleported step has no simulated time of its own; it is given
-the time its action takes on the real robot at the velocity base's speeds (a move 1.25 s,
-a 30 deg turn 2.62 s), so both factors answer "how much faster than the robot".
+velocity base, then on the continuous env (ObjectNavContinuous-v0) at 10 Hz and 5 Hz,
+holding each of those actions' velocity command for its nominal time. Reported: env steps
+per second, and the real-time factor (simulated / wall seconds) of the whole step (render
+included) and of the physics alone. A teleported step has no simulated time of its own; it
+is given the time its action takes on the real robot at the velocity base's speeds (a move
+1.25 s, a 30 deg turn 2.62 s), so every factor answers "how much faster than the robot".
 
 Gap: each policy over the first `--episodes` val episodes of each benchmark with
 `rimbench.tasks.evaluation.evaluate` (run seed 0), once per base, in separate results
@@ -35,6 +35,7 @@ import rimbench  # noqa: F401
 import numpy as np
 
 NOMINAL = {1: 0.25 / 0.2, 2: math.radians(30) / 0.2, 3: math.radians(30) / 0.2}
+CONTINUOUS_HZ = (10.0, 5.0)   # the default control rate, and one whose RTF clears 20
 
 
 def speed(benchmark_name: str, steps: int) -> dict:
@@ -62,7 +63,8 @@ def speed(benchmark_name: str, steps: int) -> dict:
         if base == "velocity":
             out[base].update(physics_only(env, actions))
         env.close()
-    out["continuous"] = continuous_speed(benchmark_name, steps)
+    for hz in CONTINUOUS_HZ:
+        out[f"continuous-{hz:g}hz"] = continuous_speed(benchmark_name, actions, hz)
     return out
 
 
@@ -84,22 +86,30 @@ def physics_only(env, actions) -> dict:
     return {"physics_rtf": simulated / wall, "physics_steps_per_s": len(actions) / wall}
 
 
-def continuous_speed(benchmark_name: str, steps: int) -> dict:
+def continuous_speed(benchmark_name: str, actions: list[int], control_hz: float) -> dict:
+    """The continuous env at a control rate (one rendered observation per period), driving
+    the discrete actions' commands for their nominal time: the same kind of path, so that
+    the frames cost what they cost on the discrete bases (rendering depends on the view)."""
     from rimbench.tasks.env import ObjectNavEnv
 
-    env = ObjectNavEnv(benchmark_name, "val", base="velocity", continuous=True)
+    env = ObjectNavEnv(benchmark_name, "val", base="velocity", continuous=True,
+                       base_options={"control_hz": control_hz})
+    commands = []
+    for action in actions:
+        command = {1: (0.2, 0.0), 2: (0.0, 0.2), 3: (0.0, -0.2)}[action]
+        commands += [np.array([*command, 0.0], np.float32)] * round(NOMINAL[action] * control_hz)
     env.reset(options={"episode_index": 0})
     env.step(np.zeros(3, np.float32))
     env.reset(options={"episode_index": 0})
     period = env.base_config.control_period
     start = time.perf_counter()
-    for _ in range(steps):
-        _, _, terminated, truncated, _ = env.step(np.array([0.2, 0.05, 0.0], np.float32))
+    for command in commands:
+        _, _, terminated, truncated, _ = env.step(command)
         if terminated or truncated:
             env.reset(options={"episode_index": 0})
     wall = time.perf_counter() - start
     env.close()
-    return {"steps_per_s": steps / wall, "rtf": steps * period / wall,
+    return {"steps_per_s": len(commands) / wall, "rtf": len(commands) * period / wall,
             "control_hz": 1 / period}
 
 
@@ -139,9 +149,10 @@ def report(results: dict) -> str:
             r = s[base]
             physics = f"{r['physics_rtf']:.0f}" if "physics_rtf" in r else "-"
             lines.append(f"| {name} | {base} | {r['steps_per_s']:.0f} | {r['rtf']:.0f} | {physics} |")
-        c = s["continuous"]
-        lines.append(f"| {name} | continuous ({c['control_hz']:g} Hz) | {c['steps_per_s']:.0f} "
-                     f"| {c['rtf']:.1f} | - |")
+        for hz in CONTINUOUS_HZ:
+            c = s[f"continuous-{hz:g}hz"]
+            lines.append(f"| {name} | continuous ({hz:g} Hz) | {c['steps_per_s']:.0f} "
+                         f"| {c['rtf']:.1f} | - |")
     if results["gap"]:
         lines += ["", "## Gap (same episodes, run seed 0)", "",
                   "| benchmark | policy | base | success | SPL | SoftSPL | collisions | steps "
