@@ -313,7 +313,7 @@ class PlanarBase:
         x0, y0, yaw0 = data.qpos[:3].copy()
         start, touched, clock = self.touching(), set(), self.seconds
         steps = math.ceil(config.timeout_factor * target / speed / config.timestep)
-        brake = 2 * BRAKING_MARGIN * accel
+        brake, lag = 2 * BRAKING_MARGIN * accel, accel * SERVO_TIME_CONSTANT
         done, stuck, stalled, window = 0.0, 0, True, 0.0
         last = (x0, y0)
         for step in range(1, steps + 1):
@@ -327,8 +327,9 @@ class PlanarBase:
             if remaining <= DONE_TOLERANCE[axis]:
                 stalled = False
                 break
-            command = sign * min(speed, math.sqrt(brake * remaining),
-                                 remaining / config.timestep)
+            # the braking curve, less the servo's lag behind a decelerating command
+            command = sign * max(0.0, min(speed, math.sqrt(brake * remaining) - lag,
+                                          remaining / config.timestep))
             linear, angular = (command, HEADING_GAIN * wrap(yaw0 - yaw)) if axis == 0 else (0.0, command)
             self._step(linear, angular)
             if data.ncon:

@@ -47,12 +47,12 @@ def test_forward_move_in_open_floor_covers_the_step_along_the_heading(room_base)
     base.set_pose(-0.5, -0.5, 0.4)
     motion = base.move(0.25)
     x, y, yaw = base.pose()
-    assert math.hypot(x + 0.5, y + 0.5) == pytest.approx(0.25, abs=3e-3)
+    assert math.hypot(x + 0.5, y + 0.5) == pytest.approx(0.25, abs=1e-3)
     assert math.atan2(y + 0.5, x + 0.5) == pytest.approx(0.4, abs=1e-3)   # straight ahead
     assert yaw == pytest.approx(0.4, abs=1e-3)
     assert not (motion.stalled or motion.touched or motion.new_contact)
     # 0.25 m at 0.2 m/s is 1.25 s; accelerating and braking at 1 m/s^2 add 0.2 s
-    assert 1.25 < motion.seconds < 1.6
+    assert 1.25 < motion.seconds < 1.65
 
 
 def test_turn_reaches_the_turn_angle_on_the_spot(room_base):
@@ -60,9 +60,9 @@ def test_turn_reaches_the_turn_angle_on_the_spot(room_base):
     base.set_pose(0.3, -0.4, 3.0)
     motion = base.turn(-math.radians(30))
     x, y, yaw = base.pose()
-    assert math.degrees(math.atan2(math.sin(yaw - 3.0), math.cos(yaw - 3.0))) == pytest.approx(-30, abs=0.3)
+    assert math.degrees(math.atan2(math.sin(yaw - 3.0), math.cos(yaw - 3.0))) == pytest.approx(-30, abs=0.1)
     assert (x, y) == pytest.approx((0.3, -0.4), abs=1e-3)
-    assert not motion.stalled and 2.6 < motion.seconds < 3.0     # 30 deg at 0.2 rad/s: 2.62 s
+    assert not motion.stalled and 2.62 < motion.seconds < 3.0    # 30 deg at 0.2 rad/s: 2.62 s
 
 
 def test_move_into_a_wall_stops_short_and_is_a_blocked_contact(room_base):
@@ -72,7 +72,7 @@ def test_move_into_a_wall_stops_short_and_is_a_blocked_contact(room_base):
     base.set_pose(*start)
     motion = base.move(0.25)
     after = base.pose()
-    assert after[0] - start[0] == pytest.approx(gap, abs=0.01)   # stopped at the wall
+    assert after[0] - start[0] == pytest.approx(gap, abs=2e-3)   # stopped at the wall
     assert motion.stalled and motion.new_contact and not motion.unseen_contact
     assert CollisionMask.blocked_move(Action.MOVE_FORWARD, start, after)
     again = base.move(0.25)          # pressing on: the same wall, no new contact
