@@ -6,6 +6,7 @@ or `rimbench camera list` must not load MuJoCo, torch and the scene stack (secon
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import functools
 import shlex
 import sys
@@ -323,15 +324,20 @@ def episodes_check(benchmark_name, split, houses, full):
               show_default=True,
               help="a checkpoint evaluated under another camera than its training camera: "
                    "refuse, or run it anyway with a warning, recorded in run.json")
+@click.option("--base", type=click.Choice(["teleport", "velocity"]), default=None,
+              help="how actions move the robot: teleported steps or the physics-driven velocity "
+                   "base (docs/velocity-base.md); default: the benchmark's")
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard, seed, out,
         episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample,
-        oracle_stop, camera_mismatch, camera):
+        oracle_stop, camera_mismatch, base, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
 
     benchmark = get_benchmark(benchmark_name)
+    if base is not None:
+        benchmark = dataclasses.replace(benchmark, base=base)
     resolve_camera_options(benchmark.camera, camera)   # a bad option is refused here, by its name
     policy_kwargs = {k: v for k, v in (("checkpoint", checkpoint), ("lidar_guard", lidar_guard),
                                        ("stop_threshold", stop_threshold),

@@ -61,6 +61,24 @@ def test_run_writes_its_results_folder_and_prints_the_summary(task, tmp_path):
     assert " spl " in line and " soft_spl " in line
 
 
+def test_run_on_the_velocity_base_is_its_own_run(task, tmp_path):
+    """`--base velocity` drives the physics base, is recorded as part of the run's task, and
+    a teleported run cannot resume into its folder."""
+    out = tmp_path / "velocity"
+    runner = CliRunner()
+    result = runner.invoke(main, ["run", "--policy", "tests.test_cli:CameraProbe", "--episodes",
+                                  "1", "--base", "velocity", "--out", str(out), *task])
+    assert result.exit_code == 0, result.output
+    info = json.loads((out / "run.json").read_text())["task"]
+    assert info["base"] == "velocity" and info["velocity_base"]["linear_speed"] == 0.2
+    record = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
+    assert record["actions"][:2] == [Action.TURN_LEFT, Action.TURN_LEFT]
+    assert record["path_length"] < 0.05   # turns in place: the base does not drift
+    result = runner.invoke(main, ["run", "--policy", "tests.test_cli:CameraProbe", "--episodes",
+                                  "1", "--out", str(out), *task])
+    assert result.exit_code == 2 and "holds results with other task" in result.output
+
+
 def test_camera_options_reach_the_env_camera(task, tmp_path):
     out = tmp_path / "probe"
     options = ["--camera", "habitat", "--width", "64", "--height", "48", "--hfov", "70",

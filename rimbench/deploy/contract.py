@@ -33,9 +33,10 @@ from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
 
 SCHEMA_VERSION = "rimbench-robot-contract-1"
-# A blocked move or turn must leave gps and compass within this of their last values
-# (rimbench.policies.inference.CollisionMask.pose_changed's tolerance).
-POSE_TOLERANCE = 1e-4
+# A move or turn is blocked when gps and compass show it achieved under half of its command
+# (rimbench.policies.inference.CollisionMask.blocked_move), on a teleported, a physics or a
+# real base alike.
+BLOCKED_RULE = "move_forward or a turn that achieved under half of forward_step / turn_angle_deg"
 DEPTH_TOLERANCE = 1e-3     # m: depth a little outside its range still counts as in range
 
 ACTION_MEANINGS = {
@@ -143,10 +144,10 @@ class Contract:
                   f"z-depth along the optical axis clipped to [{near}, {far}] m; 0 = no "
                   f"measurement", near - DEPTH_TOLERANCE, far + DEPTH_TOLERANCE, special=(0.0,)),
             Field("gps", (2,), "float32", "m", "position relative to the episode start in the "
-                  "start frame: [forward, left]; a blocked move must leave it unchanged",
+                  "start frame: [forward, left]; a move that covers under half its step counts as blocked",
                   -1e4, 1e4),
             Field("compass", (1,), "float32", "rad", "heading relative to the start, "
-                  "counter-clockwise positive, in [-pi, pi]; a blocked turn leaves it unchanged",
+                  "counter-clockwise positive, in [-pi, pi]; a turn under half its angle counts as blocked",
                   -math.pi - 1e-5, math.pi + 1e-5),
             Field("objectgoal", (1,), "int64", "", "goal category index (see categories); the "
                   "server fills it from the session", 0, n - 1, integer=True),
@@ -251,5 +252,5 @@ class Contract:
             "x-lidar": ({"angles_rad": list(self.lidar_angles), "max_range_m": self.lidar_max_range}
                         if self.lidar_angles else None),
             "x-robot-radius-m": self.robot_radius,
-            "x-pose-tolerance": POSE_TOLERANCE,
+            "x-blocked-rule": BLOCKED_RULE,
         }

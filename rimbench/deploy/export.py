@@ -112,7 +112,9 @@ def export_metadata(policy, contract: Contract, memory: torch.Tensor) -> dict:
         "lidar_guard_m": float(policy.guard.range_m) if policy.guard is not None else 0.0,
         "robot_radius": float(contract.robot_radius),
         "lidar_angles": list(contract.lidar_angles),
-        "pose_tolerance": 1e-4,
+        # the blocked-move rule: a move or turn that achieved under half of its command
+        "forward_step_m": float(policy.context.forward_step),
+        "turn_angle_deg": float(policy.context.turn_angle_deg),
         "checkpoint": Path(policy.checkpoint).name,
         "checkpoint_sha256": policy.checkpoint_sha256,
         "encoder": policy.encoder.name, "encoder_fingerprint": policy.encoder.fingerprint,

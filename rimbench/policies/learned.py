@@ -139,7 +139,7 @@ class LearnedPolicy(Policy):
         stop_gate, sample = rules["stop_gate"], rules["sample"]
         cfg = self.model.config
         self.num_envs = max(1, int(context.num_envs))
-        self.mask = CollisionMask(self.num_envs)
+        self.mask = CollisionMask(self.num_envs, context.forward_step, context.turn_angle_deg)
         self.state = self.model.initial_state(self.num_envs)
         self.slots = SlotStates.create(self.num_envs, cfg.num_actions)   # "none" before step 0
         self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})
@@ -258,8 +258,8 @@ class LearnedPolicy(Policy):
         for i in range(batch):
             pose = np.array([gps[i, 0], gps[i, 1], compass[i, 0]])
             if slots.last_pose[i] is not None and slots.last_logits[i] is not None:
-                moved = CollisionMask.pose_changed(slots.last_pose[i], pose)
-                if self.mask.record(i, moved):     # collision: next best from the same logits
+                # blocked (under half its command): next best from the same logits
+                if self.mask.record_pose(i, slots.last_pose[i], pose):
                     logits = slots.last_logits[i]
                     actions[i] = self.mask.choose(i, logits, self._withheld(logits, slots.goal_seen[i]))
                     continue

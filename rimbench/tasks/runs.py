@@ -9,6 +9,7 @@ cameras were recorded) is read as its benchmark's camera of that time (recorded_
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,9 @@ def new_run_info(benchmark: Benchmark, split: str, episode_set: EpisodeSet, epis
         info["oracle_stop"] = True
     if shard is not None:   # likewise: unsharded run.json files carry no shard field
         info["shard"] = dict(shard)
+    if benchmark.base != "teleport":   # likewise: a velocity run never resumes a teleport one
+        info["task"]["base"] = benchmark.base
+        info["task"]["velocity_base"] = dataclasses.asdict(benchmark.velocity_base)
     return info
 
 
