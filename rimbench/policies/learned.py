@@ -214,8 +214,11 @@ class LearnedPolicy(Policy):
 
     def executed(self, index: int, action: int) -> None:
         """Slot `index` ran `action` rather than the one act() chose (a DAgger collector's
-        expert step or overridden stop): the next step's previous-action input is it."""
+        expert step or overridden stop): the next step's previous-action input is it, and
+        the collision rule judges the next pose against it (a turn the expert ran instead of
+        the chosen move_forward is not a blocked move)."""
         self.slots.prev_action[index] = int(action)
+        self.mask.last_action[index] = int(action)
 
     def identity(self) -> dict:
         out = {"checkpoint": self.checkpoint, "checkpoint_sha256": self.checkpoint_sha256,

@@ -617,7 +617,9 @@ def test_a_checkpoint_recommends_its_inference_rules_and_sampling_is_seeded(chec
         p.reset(0, 3, seed=seed)
         out = []
         for step in range(30):
-            o["compass"] = np.full((1, 1), 0.1 * step, np.float32)   # a new pose: no collision
+            # a pose that every move or turn reached in full: no collision
+            o["gps"] = np.array([[0.25 * step, 0.0]], np.float32)
+            o["compass"] = np.full((1, 1), np.angle(np.exp(0.6j * step)), np.float32)
             out.append(int(p.act(o)[0]))
         return out
 
