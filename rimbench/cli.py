@@ -603,7 +603,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
                   finetune_from, iterations, lr, freeze):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs), or
     fine-tune a checkpoint on a few demos or robot recordings (--finetune)."""
-    from rimbench.training.trainer import export_checkpoint, train
+    from rimbench.training.trainer import train
 
     if finetune_from is None and (iterations is not None or lr is not None or freeze is not None):
         raise RimbenchError("--iterations, --lr and --freeze go with --finetune CKPT")
@@ -664,11 +664,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
                  precision=precision, **overrides)
     click.echo(f"best checkpoint: {best}")
     if export:
-        exported = export_checkpoint(best, export)
-        if rules:
-            from rimbench.policies.learned import set_inference_defaults
-            set_inference_defaults(exported, **rules)
-        click.echo(f"exported: {exported}" + (f" (inference: {rules})" if rules else ""))
+        _export_with_rules(best, export, rules)
 
 
 def _finetune_command(checkpoint, policy, demo_dir, out, resume, goal_swap, blind, seed, threads,
@@ -676,7 +672,6 @@ def _finetune_command(checkpoint, policy, demo_dir, out, resume, goal_swap, blin
     """`rimbench train --finetune CKPT`: rimbench.training.finetune.finetune with the options."""
     from rimbench.policies.checkpoint import read_checkpoint_meta
     from rimbench.training.finetune import finetune
-    from rimbench.training.trainer import export_checkpoint
 
     kind = read_checkpoint_meta(checkpoint)["kind"]
     if policy is not None and policy != kind:
@@ -698,11 +693,19 @@ def _finetune_command(checkpoint, policy, demo_dir, out, resume, goal_swap, blin
                      precision=precision, **overrides)
     click.echo(f"fine-tuned checkpoint: {tuned}")
     if export:
-        exported = export_checkpoint(tuned, export)
-        if rules:
-            from rimbench.policies.learned import set_inference_defaults
-            set_inference_defaults(exported, **rules)
-        click.echo(f"exported: {exported}" + (f" (inference: {rules})" if rules else ""))
+        _export_with_rules(tuned, export, rules)
+
+
+def _export_with_rules(checkpoint, export, rules: dict | None) -> None:
+    """`train --export F [--export-inference RULES]`: the shipped form of `checkpoint`, with
+    the inference rules it recommends to `run`."""
+    from rimbench.training.trainer import export_checkpoint
+
+    exported = export_checkpoint(checkpoint, export)
+    if rules:
+        from rimbench.policies.learned import set_inference_defaults
+        set_inference_defaults(exported, **rules)
+    click.echo(f"exported: {exported}" + (f" (inference: {rules})" if rules else ""))
 
 
 def parse_inference_rules(text: str) -> dict:
