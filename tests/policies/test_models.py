@@ -555,18 +555,19 @@ def test_shipped_checkpoints_load(kind):
     assert type(model) is dict(zip(KINDS, (RIM, GRUPolicyNet, EpisodicTransformer)))[kind]
 
 
-def test_the_shipped_habitat_gru_runs_with_the_rules_it_was_chosen_with():
+@pytest.mark.parametrize("kind", ["gru", "rim"])
+def test_the_shipped_habitat_models_run_with_the_rules_they_were_chosen_with(kind):
     from rimbench.policies.base import PolicyContext, make_policy
     from rimbench.tasks.benchmark import get_benchmark
 
     context = PolicyContext.from_benchmark(get_benchmark("objectnav-habitat"), num_envs=1,
                                            measure_camera=False)
-    policy = make_policy("gru", context)        # the benchmark's default checkpoint
-    assert policy.checkpoint.endswith("objectnav-habitat/gru-cpu-small.safetensors")
+    policy = make_policy(kind, context)        # the benchmark's default checkpoint
+    assert policy.checkpoint.endswith(f"objectnav-habitat/{kind}-cpu-small.safetensors")
     assert policy.model.config.goal_detector and policy.model.encoder.detector is not None
     assert policy.sample and policy.stop_gate == 0.5
     assert policy.identity()["inference"] == {"sample": True, "stop_gate": 0.5}
-    assert not make_policy("gru", context, sample=False).sample
+    assert not make_policy(kind, context, sample=False).sample
 
 
 # --------------------------------------------------------------------------- configs
