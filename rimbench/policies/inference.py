@@ -141,15 +141,6 @@ class CollisionMask:
             return turned < 0.5 * math.radians(turn_angle_deg)
         return False
 
-    @staticmethod
-    def pose_changed(before, after, tol: float = 1e-4) -> bool:
-        """Did (x, y, heading) change by more than tol (heading compared on the circle)?"""
-        b = [float(v) for v in before]
-        c = [float(v) for v in after]
-        dpos = max(abs(b[0] - c[0]), abs(b[1] - c[1]))
-        dh = abs(math.atan2(math.sin(b[2] - c[2]), math.cos(b[2] - c[2]))) if len(b) > 2 else 0.0
-        return dpos > tol or dh > tol
-
 
 class LidarGuard:
     """Vetoes move_forward while the 2D lidar sees an obstacle in the robot's path.

@@ -255,9 +255,6 @@ class FinishedEpisodes:
         self.bar.close()
 
 
-_Finished = FinishedEpisodes   # its earlier name
-
-
 @dataclass
 class _Slot:
     """One env of the runner: its share of the episodes and the episode it runs now."""

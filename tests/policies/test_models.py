@@ -464,9 +464,11 @@ def test_collision_mask_rule():
     cm.record(0, moved=False)
     cm.reset(0)
     assert cm.blocked[0] == set()
-    assert CollisionMask.pose_changed((0, 0, 0), (0, 0, 0)) is False
-    assert CollisionMask.pose_changed((0, 0, 0), (0.25, 0, 0)) is True
-    assert CollisionMask.pose_changed((0, 0, 3.14159), (0, 0, -3.14159), tol=1e-3) is False
+    # blocked: under half the command; headings compared on the circle
+    assert CollisionMask.blocked_move(1, (0, 0, 0), (0, 0, 0)) is True
+    assert CollisionMask.blocked_move(1, (0, 0, 0), (0.25, 0, 0)) is False
+    assert CollisionMask.blocked_move(2, (0, 0, 3.14159), (0, 0, -3.14159)) is True
+    assert CollisionMask.blocked_move(2, (0, 0, 3.0), (0, 0, -2.76)) is False   # 30 deg across pi
 
 
 def test_sampled_actions_follow_the_softmax_and_the_masks():

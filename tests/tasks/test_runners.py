@@ -11,7 +11,7 @@ from rimbench.errors import RimbenchError
 from rimbench.tasks.actions import Action
 from rimbench.tasks.metrics import metric_keys
 from rimbench.tasks.results import read_episode_results
-from rimbench.tasks.runners import (EpisodeLoop, EpisodeState, EpisodeVideos, _Finished,
+from rimbench.tasks.runners import (EpisodeLoop, EpisodeState, EpisodeVideos, FinishedEpisodes,
                                     episode_seed, share)
 
 LENGTH = {"0": 2, "1": 4, "2": 1}   # steps each fake episode lasts
@@ -64,7 +64,7 @@ def run(tmp_path, num_envs, oracle_stop=False, agent=None):
     tmp_path.mkdir(parents=True, exist_ok=True)
     eps = episodes()
     finished: dict = {}
-    sink = _Finished(tmp_path / "episodes.jsonl", finished, eps, "test", progress=False)
+    sink = FinishedEpisodes(tmp_path / "episodes.jsonl", finished, eps, "test", progress=False)
     runner = FakeRunner(eps, num_envs)
     videos = EpisodeVideos(tmp_path / "videos", set(), scenes=None, episode_set=None)
     loop = EpisodeLoop(agent or Forward(), runner, share(list(enumerate(eps)), num_envs), 5,
