@@ -30,6 +30,7 @@ from pathlib import Path
 
 import rimbench  # noqa: F401  (the GL backend before mujoco)
 from rimbench.policies.fbe import FBEPolicy
+from rimbench.policies.learned import GRUPolicy
 from rimbench.policies.random import RandomPolicy
 
 
@@ -49,9 +50,13 @@ class InWorkersFBE(FBEPolicy):
     parallel_slots = True
 
 
+class InWorkersGRU(GRUPolicy):
+    parallel_slots = True
+
+
 VARIANTS = {"random": [("lockstep", "LockstepRandom"), ("in workers", "InWorkersRandom")],
             "fbe": [("lockstep", "LockstepFBE"), ("in workers", "InWorkersFBE")],
-            "rim": [("lockstep", "rim")], "gru": [("lockstep", "gru")],
+            "rim": [("lockstep", "rim")], "gru": [("lockstep", "gru"), ("in workers", "InWorkersGRU")],
             "oracle": [("lockstep", "oracle")]}
 
 
@@ -73,21 +78,21 @@ def measure(policy: str, benchmark: str, episodes: int, workers: int,
     from rimbench.tasks.evaluation import evaluate
 
     arrivals = []   # (time, steps) of each finished episode as the main process books it
-    real_add = runners._Finished.add
+    real_add = runners.FinishedEpisodes.add
 
     def add(self, record):
         arrivals.append((time.perf_counter(), len(record["actions"])))
         real_add(self, record)
 
     out = root / f"{policy.replace(':', '-')}-w{workers}"
-    runners._Finished.add = add
+    runners.FinishedEpisodes.add = add
     try:
         start = time.perf_counter()
         evaluate(policy, benchmark=benchmark, split="val", episodes=episodes, workers=workers,
                  out=out, plots=0, progress=False)
         seconds = time.perf_counter() - start
     finally:
-        runners._Finished.add = real_add
+        runners.FinishedEpisodes.add = real_add
     whole = sum(n for _, n in arrivals) / seconds
     if len(arrivals) < 2:
         return float("nan"), whole

@@ -294,6 +294,10 @@ def episodes_check(benchmark_name, split, houses, full):
 @click.option("--shard", default=None, metavar="I/N",
               help="run only the I-th of N contiguous blocks of the episodes (0-based); join the "
                    "shards' folders with `rimbench merge`")
+@click.option("--policy-in-workers/--policy-in-main", default=None,
+              help="with --workers: a copy of the policy in each worker, or one batched policy "
+                   "here (default: in the workers for fbe, random and oracle, here for learned "
+                   "policies; on a CPU the workers are faster for those too)")
 @camera_options
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--out", type=click.Path(file_okay=False), default=None,
@@ -328,7 +332,8 @@ def episodes_check(benchmark_name, split, houses, full):
               help="how actions move the robot: teleported steps or the physics-driven velocity "
                    "base (docs/velocity-base.md); default: the benchmark's")
 @user_errors
-def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard, seed, out,
+def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard,
+        policy_in_workers, seed, out,
         episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample,
         oracle_stop, camera_mismatch, base, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
@@ -348,7 +353,7 @@ def run(policy, benchmark_name, split, episode_count, workers, backend, address,
                        episode_file=episode_file, plots=plots, video=video,
                        oracle_stop=oracle_stop, policy_kwargs=policy_kwargs or None,
                        camera_mismatch=camera_mismatch, backend=backend, address=address,
-                       shard=shard)
+                       shard=shard, policy_in_workers=policy_in_workers)
     overall = summary["overall"]
     click.echo(" ".join(f"{k} {overall[k]['mean']:.3f} [{overall[k]['ci_low']:.3f}, "
                         f"{overall[k]['ci_high']:.3f}]" for k in ("success", "spl", "soft_spl")))
@@ -437,13 +442,16 @@ def demos():
 @click.option("--skip-houses", type=int, default=0, show_default=True,
               help="start at the split's house of this number (DAgger rounds on houses that "
                    "earlier demos did not use)")
+@click.option("--shard", default=None, metavar="I/N",
+              help="collect only the I-th of N parts of the houses (a Slurm array's task), into "
+                   "its own --out; train on the parts together with `train --demos A,B,...`")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
 @camera_options
 @user_errors
 def demos_collect(benchmark_name, split, episodes, expert, workers, backend, address, per_house,
                   encoder, seed, perturb, face_goal, inside_steps, learner, expert_share,
-                  skip_houses, out, camera):
+                  skip_houses, shard, out, camera):
     """Collect expert demonstrations (resumable: re-run the same command to continue).
 
     The camera is the benchmark's unless camera options say otherwise; it is recorded in
@@ -459,7 +467,7 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, backend, add
                              backend=backend, address=address,
                              seed=seed, perturb=perturb, face_goal=face_goal,
                              inside_steps=inside_steps, learner=learner, expert_share=expert_share,
-                             skip_houses=skip_houses, camera=camera or None,
+                             skip_houses=skip_houses, camera=camera or None, shard=shard,
                              command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 

@@ -131,7 +131,8 @@ class LearnedPolicy(Policy):
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
-        torch.set_num_threads(int(threads or 1))
+        self.threads = int(threads or 1)
+        torch.set_num_threads(self.threads)
         self._load(context, checkpoint, encoder)
         rules = self._inference_rules(lidar_guard=lidar_guard, stop_threshold=stop_threshold,
                                       stop_gate=stop_gate, sample=sample)
@@ -226,6 +227,11 @@ class LearnedPolicy(Policy):
         if self.recommended:   # only then: run.json files of checkpoints without them stay as they were
             out["inference"] = dict(self.recommended)
         return out
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickled in an eval worker (`in_workers`): the threads of the process it came from."""
+        self.__dict__.update(state)
+        torch.set_num_threads(self.threads)
 
     def _grow(self, batch: int) -> None:
         """More env slots than the context said: extend the per-slot state."""

@@ -8,6 +8,7 @@ Habitat's depth sensor reports), then clipped to the camera's range.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -17,6 +18,15 @@ import rimbench  # noqa: F401  (selects the GL backend before mujoco creates a c
 from rimbench.errors import RimbenchError
 from rimbench.sim.gl import INSTALL_HINT
 from rimbench.sim.noise import D435DepthNoise
+
+
+def one_render_thread() -> None:
+    """In a worker process beside others, before its first GL context: one llvmpipe render
+    thread, unless the user set LP_NUM_THREADS. Mesa's default is a thread per core, so two
+    workers on two cores oversubscribe them: two fbe eval workers ran 1.46x one worker, and
+    1.77x with one thread each (docs/scale-out.md)."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
 
 # MuJoCo >= 3.3 can store reversed-Z depth (1 at the near plane, 0 at the far plane),
 # which keeps float precision at long range.

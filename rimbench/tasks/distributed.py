@@ -29,6 +29,7 @@ from pathlib import Path
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable
 from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.sim.render import one_render_thread
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, SUMMARY_MD,
                                     ResultWriter, jsonable, read_episode_results, read_json)
 from rimbench.tasks.env import make_worker_env
@@ -113,6 +114,7 @@ class EpisodeWorker:
 
     def __init__(self, policy: str, policy_kwargs: dict, envs: EnvSpec, seed: int,
                  oracle_stop: bool):
+        one_render_thread()   # the actor holds one of the node's CPUs
         self.error = None
         self.seed, self.oracle_stop = int(seed), bool(oracle_stop)
         self.by_id = {e.episode_id: e for e in envs.episode_set.episodes}

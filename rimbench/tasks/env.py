@@ -41,7 +41,7 @@ from rimbench.scenes.house import House, house_for_scene
 from rimbench.scenes.navigability import GeodesicField, segment_is_navigable
 from rimbench.sim.base import BASE_KINDS, Motion, WheelOdometry
 from rimbench.sim.camera import CameraSpec
-from rimbench.sim.render import Renderer
+from rimbench.sim.render import Renderer, one_render_thread
 from rimbench.sim.world import World
 from rimbench.tasks.actions import ACTION_NAMES, NUM_ACTIONS, Action
 from rimbench.tasks.benchmark import Benchmark, get_benchmark
@@ -427,5 +427,6 @@ def make_worker_env(benchmark, split, camera, episodes, semantic, expert, lidar=
     step on its own."""
     if multiprocessing.parent_process() is not None:   # AsyncVectorEnv also calls it here once
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        one_render_thread()
     return ObjectNavEnv(benchmark=benchmark, split=split, camera=camera, episodes=episodes,
                         semantic=semantic, expert=expert, lidar=lidar)

@@ -43,7 +43,8 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
              plots: int = 4, video: bool = False, progress: bool = True,
              policy_kwargs: dict | None = None, oracle_stop: bool = False,
              camera_mismatch: str = "refuse", backend: str = "local", address: str | None = None,
-             shard: str | tuple[int, int] | None = None) -> dict:
+             shard: str | tuple[int, int] | None = None,
+             policy_in_workers: bool | None = None) -> dict:
     """Run `policy` on a benchmark split and write resumable results; returns the summary.
 
     Arguments
@@ -80,6 +81,13 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
                        batch 1 per actor; this process writes every file (distributed.py).
         shard          "i/n": only the i-th of n contiguous blocks of the selected episodes,
                        recorded in run.json; `rimbench merge` joins the shards' folders.
+        policy_in_workers  with several workers, True: a copy of the policy in each worker
+                       (batch 1), stepping its env and its share of the episodes on its
+                       own; False: the policy here, one batched call for all workers per
+                       step; None: the policy class's `parallel_slots` (fbe, random, oracle
+                       in the workers; the learned policies here). On a CPU, True is
+                       faster for learned policies too (docs/scale-out.md); their records
+                       may then differ where two logits tie within float error.
 
     What it writes into `out`
         run.json        before the first episode: the run's identity (benchmark and task
@@ -114,7 +122,7 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
     with DirectoryLock(out):
         old_info = check_out(out, run_info)   # again, now that no other run can write here
         envs = EnvSpec(bench, split, camera_spec, episode_set, episode_path)
-        return _evaluate_locked(policy, envs, chosen, _Engine(backend, workers, address), seed,
+        return _evaluate_locked(policy, envs, chosen, _Engine(backend, workers, address, policy_in_workers), seed,
                                 out, plots, video, progress, policy_kwargs, run_info, old_info,
                                 camera_mismatch)
 
@@ -141,6 +149,7 @@ class _Engine:
     backend: str = "local"
     workers: int | None = 1
     address: str | None = None
+    policy_in_workers: bool | None = None   # None: the policy class's parallel_slots
 
 
 def _chosen(episode_path: Path, episode_set: EpisodeSet, episodes: int | None,
@@ -221,6 +230,8 @@ def _evaluate_locked(policy, envs: EnvSpec, chosen: list[tuple[int, Episode]], e
         context = PolicyContext.from_benchmark(envs.benchmark, envs.camera, num_envs=n_envs,
                                                seed=int(seed))
         agent = make_policy(str(policy), context, **policy_kwargs)
+        if engine.policy_in_workers is not None:
+            agent.parallel_slots = bool(engine.policy_in_workers)   # over the class's
         _check_training_camera(agent, envs.camera, camera_mismatch, run_info)
         run_info = record_policy(out, run_info, old_info, agent)
         envs = dataclasses.replace(envs, needs=frozenset(getattr(agent, "needs", frozenset())))

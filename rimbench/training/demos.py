@@ -61,10 +61,10 @@ from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.house import load_house, scene_id_for_seed
 from rimbench.scenes.splits import split_seeds
 from rimbench.sim.camera import CameraSpec
-from rimbench.sim.render import Renderer
+from rimbench.sim.render import Renderer, one_render_thread
 from rimbench.sim.world import World
 from rimbench.tasks.benchmark import get_benchmark, recorded_camera
-from rimbench.tasks.distributed import collect_on_ray, import_ray
+from rimbench.tasks.distributed import collect_on_ray, import_ray, parse_shard, shard_items
 from rimbench.tasks.env import ObjectNavEnv, geom_category_map
 from rimbench.tasks.episodes import generate_episode_set
 from rimbench.training.experts import make_expert, run_expert_episode
@@ -96,6 +96,7 @@ class DemoConfig:
     expert_share: float = 1.0          # DAgger: P(a free step runs the expert's action)
     skip_houses: int = 0               # the collection starts at the split's house number this
     camera: dict = dataclasses.field(default_factory=dict)   # CameraSpec.to_dict of the frames'
+    shard: str = ""                    # "I/N": this folder holds the I-th of N parts of the houses
 
 
 def _full_config(config: dict) -> dict:
@@ -353,8 +354,9 @@ def _house_jobs(out: Path, config: DemoConfig, seeds: list[int], episodes: int,
     """The houses still to collect, `per_house` episodes each (the last one the remainder);
     drops from `done` the shards of a house whose count changed."""
     per_house = config.per_house
+    houses = list(enumerate(seeds[:math.ceil(episodes / per_house)]))
     jobs = []
-    for k, house_seed in enumerate(seeds[:math.ceil(episodes / per_house)]):
+    for k, house_seed in shard_items(houses, parse_shard(config.shard or None)):
         count = min(per_house, episodes - k * per_house)
         # a house may hold fewer episodes than asked (few distinct goals): done is done
         if house_seed in done and done[house_seed].get("requested", done[house_seed]["episodes"]) == count:
@@ -388,7 +390,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                   face_goal: bool = True, inside_steps: int = 0, command: str | None = None,
                   progress: bool = True, learner: str | None = None, expert_share: float = 0.0,
                   skip_houses: int = 0, camera: dict | None = None, backend: str = "local",
-                  address: str | None = None) -> "DemoSet":
+                  address: str | None = None, shard: str | None = None) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`.
 
     `camera`: Benchmark.camera's keywords (preset=NAME and CameraSpec fields) for another
@@ -401,7 +403,12 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
 
     `backend` "ray": the houses run as Ray tasks on the cluster at `address` (None: a local
     one; "auto": the one `ray start` began), `workers` at a time (None: one per cluster CPU);
-    the shards come back as bytes and this process writes every file."""
+    the shards come back as bytes and this process writes every file.
+
+    `shard` "I/N" (a Slurm array's task): only the I-th of N contiguous parts of the houses the
+    whole collection would use, each house's demos the same as in one folder; train on the
+    parts together (`train --demos A,B,...`)."""
+    shard_part = parse_shard(shard)   # a bad value fails before any work
     if backend not in ("local", "ray"):
         raise RimbenchError(f"demos: backend {backend!r}: expected local or ray")
     if backend == "ray":
@@ -428,14 +435,16 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                         inside_steps=int(inside_steps), learner=str(learner or ""),
                         learner_sha256=learner_sha256,
                         expert_share=float(expert_share) if learner else 1.0,
-                        skip_houses=int(skip_houses), camera=spec.to_dict())
+                        skip_houses=int(skip_houses), camera=spec.to_dict(),
+                        shard=f"{shard_part[0]}/{shard_part[1]}" if shard_part else "")
     out = Path(out)
     previous = _read_manifest(out)
     done = _done_shards(out, previous, config)
     jobs = _house_jobs(out, config, seeds, episodes, done)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     manifest = _collection_manifest(config, command, previous or {}, done)
-    bar = tqdm(total=episodes, initial=sum(s["episodes"] for s in done.values()),
+    initial = sum(s["episodes"] for s in done.values())
+    bar = tqdm(total=initial + sum(job.count for job in jobs), initial=initial,
                desc=f"demos {expert} {benchmark}/{split}", unit="episode", disable=not progress)
     try:
         for summary in _collected(out, jobs, workers, backend, address):
@@ -465,7 +474,7 @@ def _run_house_jobs(worker, jobs: list, workers: int):
             yield worker(job)
         return
     # spawn: workers start clean (no GL context or torch threads inherited)
-    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=one_render_thread) as pool:
         yield from pool.imap_unordered(worker, jobs)
 
 

@@ -79,7 +79,8 @@ RECIPE_KEYS = ("policy", "config", "epochs", "batch", "seed", "threads", "blind"
 INFERENCE_KEYS = ("sample", "stop_gate", "stop_threshold")
 DAGGER_DEFAULTS = {"rounds": 0, "episodes": 400, "per_house": 10, "expert": "explore",
                    "expert_share": 0.0, "split": "train", "skip_houses": 0}
-EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0}
+EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0,
+                 "cross_episodes": None}
 VARIANT_KEYS = ("name", "benchmark", "robot", "camera", "agent_pose", "depth_noise",
                 "lidar_guard", "reference")
 CAMERA_KEYS = tuple(sorted({f.name for f in dataclasses.fields(CameraSpec)} - {"robot"}
@@ -314,7 +315,10 @@ def _evaluation(check: _Checker, table) -> dict:
                   "episode_file": check.value(table, "episode_file", "eval", (str,)),
                   "seed": check.value(table, "seed", "eval", (int,), 0),
                   "plots": check.within(check.value(table, "plots", "eval", (int,), 0),
-                                        "eval.plots", 0, math.inf, ">= 0")}
+                                        "eval.plots", 0, math.inf, ">= 0"),
+                  # the cross matrix on the first N of them (its cells cost a full run each)
+                  "cross_episodes": check.within(check.value(table, "cross_episodes", "eval", (int,)),
+                                                 "eval.cross_episodes", 1, math.inf, ">= 1")}
     if evaluation["episode_file"] and not Path(evaluation["episode_file"]).is_file():
         check.fail("eval.episode_file", f"{evaluation['episode_file']}: file not found")
     return evaluation
@@ -586,10 +590,13 @@ class _StudyRun:
 
     def _evaluate(self, trained: Variant, on: Variant, folder: Path, key: str) -> None:
         """`trained`'s checkpoint on `on`'s benchmark, camera and lidar guard (the recipe's
-        inference rules); another camera than the training one runs with a warning."""
+        inference rules); another camera than the training one runs with a warning, on the
+        first `cross_episodes` episodes where the study gives that."""
         rounds = self.study.recipe["dagger"]["rounds"]
         checkpoint = self.stages.need(f"train-{trained.name}-round-{rounds}", "train")["checkpoint"]
-        e = self.study.evaluation
+        e = {k: v for k, v in self.study.evaluation.items() if k != "cross_episodes"}
+        if on is not trained and self.study.evaluation["cross_episodes"]:
+            e["episodes"] = self._cross_limit()
         kwargs = {"checkpoint": checkpoint, **self.study.recipe["inference"],
                   "lidar_guard": on.lidar_guard}
         spec = {"checkpoint_sha256": file_sha256(checkpoint), "benchmark": on.benchmark,
@@ -600,7 +607,8 @@ class _StudyRun:
                      episodes=e["episodes"], workers=self.workers, camera=on.camera, seed=e["seed"],
                      out=folder, episode_file=e["episode_file"], plots=e["plots"],
                      progress=self.progress, policy_kwargs=kwargs,
-                     camera_mismatch="refuse" if on is trained else "warn")
+                     camera_mismatch="refuse" if on is trained else "warn",
+                     policy_in_workers=True)   # on CPUs 2.5x the batched policy's steps/s
             return {"run": str(folder)}
 
         self._stage(key, spec, work)
@@ -623,7 +631,7 @@ class _StudyRun:
         atomic_write_text(self.out / "table.csv", table_csv(rows))
         cross = self._cross_cells(runs) if self.study.cross else None
         if cross is not None:
-            atomic_write_text(self.out / "cross.md", cross_markdown(self.study, cross))
+            atomic_write_text(self.out / "cross.md", cross_markdown(self.study, cross, self._cross_limit()))
             atomic_write_text(self.out / "cross.csv", cross_csv(self.study, cross))
         write_png(self.out / "plot.png", metric_bar_chart(
             f"camera study {self.study.name}: % (95% CI over houses; black: reference)",
@@ -631,15 +639,23 @@ class _StudyRun:
         self._leaderboards(runs)
         return {"table": str(self.out / "table.md")}
 
+    def _cross_limit(self) -> int | None:
+        """The episodes of a cross cell: the split's first `cross_episodes` (None: all)."""
+        e = self.study.evaluation
+        limit = e["cross_episodes"]
+        return min(limit, e["episodes"]) if limit and e["episodes"] else limit
+
     def _cross_cells(self, runs: dict) -> dict:
-        """{(trained, on): {metric: value}}; the diagonal is the eval stage's runs."""
+        """{(trained, on): {metric: value}}; the diagonal is the eval stage's runs, on the
+        cells' episodes."""
+        limit = self._cross_limit()
         cells = {}
         for trained in self.study.variants:
             for on in self.study.variants:
                 name = f"{trained.name}-on-{on.name}"
                 run = runs[on.name] if on is trained else \
                     self.stages.need(f"cross-{name}", "cross")["run"]
-                records = _run_records(run)
+                records = [r for r in _run_records(run) if limit is None or r["episode_index"] < limit]
                 cells[trained.name, on.name] = {k: 100 * float(np.mean([r[k] for r in records]))
                                                 for k, _ in METRICS}
         return cells
@@ -803,14 +819,15 @@ def table_csv(rows: list[dict]) -> str:
     return buffer.getvalue()
 
 
-def cross_markdown(study: Study, cells: dict) -> str:
+def cross_markdown(study: Study, cells: dict, cells_episodes: int | None = None) -> str:
     """cross.md: SR and SPL (percent) of each training camera (rows) under each evaluation
-    camera (columns); the diagonal is the eval stage's run."""
+    camera (columns); the diagonal is the eval stage's run (its first `cells_episodes`)."""
     names = [v.name for v in study.variants]
     lines = [f"# Camera study {study.name}: train camera x eval camera", "",
              "Rows: the camera a checkpoint was trained with; columns: the camera it is "
              "evaluated with (off the diagonal under `--camera-mismatch warn`). Cells: SR / SPL "
-             "in percent.", "", "| trained \\ evaluated | " + " | ".join(names) + " |",
+             "in percent" + (f", on the first {cells_episodes} episodes." if cells_episodes else "."),
+             "", "| trained \\ evaluated | " + " | ".join(names) + " |",
              "|---|" + "---:|" * len(names)]
     for trained in names:
         lines.append(f"| {trained} | " + " | ".join(

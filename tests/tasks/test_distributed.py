@@ -164,3 +164,30 @@ def test_ray_missing_is_one_line(monkeypatch, task, tmp_path):
     with pytest.raises(RimbenchError, match=r"^--backend ray needs Ray: pip install rimbench\[ray\]$"):
         run(task, "random", tmp_path / "x", backend="ray")
     assert not (tmp_path / "x").exists()
+
+
+def test_demo_shards_are_the_whole_collection(tmp_path, encoder_file):
+    """`demos collect --shard i/n` collects the i-th part of the houses, each house's demos
+    those of the unsharded folder, and the parts train as one set."""
+    import numpy as np
+
+    from rimbench.training.demos import DemoSet, collect_demos
+
+    options = dict(benchmark="objectnav-habitat", split="val", episodes=3, per_house=1,
+                   expert="shortest", encoder=encoder_file, progress=False)
+    whole = collect_demos(tmp_path / "whole", **options)
+    parts = [collect_demos(tmp_path / f"part{i}", shard=f"{i}/2", **options) for i in range(2)]
+    names = [sorted(p.name for p in (tmp_path / f"part{i}" / "shards").iterdir()) for i in range(2)]
+    assert sorted(len(n) for n in names) == [1, 2]
+    assert sorted(names[0] + names[1]) == sorted(p.name for p in (tmp_path / "whole" / "shards").iterdir())
+    for i, shard_names in enumerate(names):
+        for name in shard_names:
+            a, b = (np.load(tmp_path / d / "shards" / name) for d in ("whole", f"part{i}"))
+            assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    joined = DemoSet([tmp_path / "part0", tmp_path / "part1"])
+    assert len(joined.episodes) == len(whole.episodes) == sum(len(p.episodes) for p in parts)
+    assert sorted(len(e.action) for e in joined.episodes) == sorted(len(e.action) for e in whole.episodes)
+    with pytest.raises(RimbenchError, match=r"part0: holds demos with another shard"):
+        collect_demos(tmp_path / "part0", shard="1/2", **options)
+    with pytest.raises(RimbenchError, match=r"shard '2/2': expected 0 <= I < N"):
+        collect_demos(tmp_path / "bad", shard="2/2", **options)

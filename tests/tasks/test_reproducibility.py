@@ -103,6 +103,17 @@ def test_same_records_with_workers_and_across_a_kill(setup, policy):
     assert len(ids) == len(set(ids)) == 4
 
 
+@pytest.mark.slow
+def test_a_learned_policy_in_the_workers_takes_the_same_actions(setup):
+    """`--policy-in-workers`: a copy of the GRU beside each env (batch 1) takes the actions of
+    the batched one in one process, drawn moves included (their streams are per episode)."""
+    root = setup["root"]
+    one, two = root / "gru-sample-one", root / "gru-sample-w2-in-workers"
+    run_cli(command(setup, "gru", one) + ["--sample"])
+    run_cli(command(setup, "gru", two, workers=2) + ["--sample", "--policy-in-workers"])
+    assert records(two, True) == records(one, True) and len(records(one, True)) == 4
+
+
 def test_random_policy_episodes_differ_but_repeat():
     """The per-episode streams are distinct (not one stream restarted) and repeat per seed."""
     from rimbench.policies.base import PolicyContext, policy_seed

@@ -17,6 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from rimbench.errors import RimbenchError
+from rimbench.tasks.results import read_episode_results
 from rimbench.training.demos import DemoSet, collect_demos
 from rimbench.training.study import STAGES, load_study, run_study
 from rimbench.training.study_commands import STAGES as COMMAND_STAGES, camera_study
@@ -61,6 +62,7 @@ stop_gate = 0.5
 [eval]
 episode_file = "{episodes}"
 episodes = 2
+cross_episodes = 1
 """ + variants
 
 
@@ -132,6 +134,14 @@ def test_the_table_has_a_row_per_variant_with_its_camera(study):
     crossed = json.loads((out / "cross" / "low-on-high" / "run.json").read_text())
     assert crossed["camera"]["height_m"] == 1.2 and crossed["training_camera"]["height_m"] == 0.88
     assert "height_m" in crossed["camera_mismatch"]
+    # the off-diagonal cells ran the first episode only (cross_episodes), and the diagonal
+    # cells read the same episode of the eval runs
+    assert len((out / "cross" / "low-on-high" / "episodes.jsonl").read_text().splitlines()) == 1
+    assert "on the first 1 episodes" in (out / "cross.md").read_text()
+    first = [r for r in read_episode_results(out / "eval" / "low" / "episodes.jsonl")
+             if r["episode_index"] == 0][0]
+    low = [c for c in cells if c["trained"] == c["evaluated"] == "low"][0]
+    assert float(low["sr"]) == round(100 * first["success"], 4)
     board = (out / "leaderboard.md").read_text()
     assert "| low |" in board and "| high |" in board and "1.20 m 55x42 80x60 tilt -20" in board
     assert (out / "plot.png").stat().st_size > 1000
