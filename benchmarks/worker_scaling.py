@@ -1,4 +1,4 @@
-"""Evaluation steps per second for random, fbe and rim at 1, 2 and 4 workers, in one run.
+"""Evaluation steps per second for random, fbe, gru and rim at 1, 2 and 4 workers, in one run.
 
     python benchmarks/worker_scaling.py [--benchmark objectnav-habitat] [--episodes 8]
                                         [--workers 1,2,4] [--policies random,fbe,rim]
@@ -9,11 +9,11 @@ episodes that finish after the first one, over the time from the first finished 
 the last (worker start-up, imports and the first scene loads excluded: on a loaded 2-core
 machine they take tens of seconds and would decide a short run); the whole run's rate,
 start-up included, is printed beside it.
-random and fbe run twice: "lockstep" (the policy in this process over an AsyncVectorEnv,
-every slot stepped together: how they ran before) and "in workers" (a copy of the policy in
-each worker, rimbench.tasks.runners.run_in_workers), through subclasses here that only set
-`parallel_slots`, so the comparison does not depend on which policies ship declaring it.
-rim (a learned policy: one batched forward in this process) always runs lockstep.
+random, fbe and gru run twice: "lockstep" (the policy in this process over an
+AsyncVectorEnv, every slot stepped together) and "in workers" (a copy of the policy in each
+worker, rimbench.tasks.runners.run_in_workers, as `run --policy-in-workers` does), through
+subclasses here that only set `parallel_slots`, so the comparison does not depend on which
+policies ship declaring it. rim runs lockstep (one batched forward in this process).
 
 Printed with the numbers: the thread settings that decide how many cores one process uses
 (Mesa llvmpipe's LP_NUM_THREADS, torch's and OpenCV's threads, OMP_NUM_THREADS) and the load

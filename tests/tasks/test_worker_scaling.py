@@ -21,17 +21,22 @@ MAX_STEPS = 24
 
 class WorkerRandom(RandomPolicy):
     """The random policy, run in the workers; it refuses to act in the process that made it
-    (so a run that fell back to stepping it here fails)."""
+    (so a run that fell back to stepping it here fails), or in a worker that renders with
+    Mesa's default of a thread per core (two workers would oversubscribe the cores)."""
 
     parallel_slots = True
 
     def __init__(self, context, **kwargs):
         super().__init__(context, **kwargs)
         self.made_in = os.getpid()
+        self.render_threads = os.environ.get("LP_NUM_THREADS", "1")   # one unless the user chose
 
     def act(self, observations):
         if os.getpid() == self.made_in and self.context.num_envs > 1:
             raise RimbenchError("WorkerRandom acted in the main process")
+        if os.getpid() != self.made_in and os.environ.get("LP_NUM_THREADS") != self.render_threads:
+            raise RimbenchError(f"worker renders with LP_NUM_THREADS="
+                                f"{os.environ.get('LP_NUM_THREADS')}")
         return super().act(observations)
 
 
