@@ -229,7 +229,7 @@ class LearnedPolicy(Policy):
         return out
 
     def __setstate__(self, state: dict) -> None:
-        """Unpickled in an eval worker (`in_workers`): the threads of the process it came from."""
+        """Unpickled in an eval worker (runners.run_in_workers): the threads it was made with."""
         self.__dict__.update(state)
         torch.set_num_threads(self.threads)
 

@@ -122,9 +122,9 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
     with DirectoryLock(out):
         old_info = check_out(out, run_info)   # again, now that no other run can write here
         envs = EnvSpec(bench, split, camera_spec, episode_set, episode_path)
-        return _evaluate_locked(policy, envs, chosen, _Engine(backend, workers, address, policy_in_workers), seed,
-                                out, plots, video, progress, policy_kwargs, run_info, old_info,
-                                camera_mismatch)
+        engine = _Engine(backend, workers, address, policy_in_workers)
+        return _evaluate_locked(policy, envs, chosen, engine, seed, out, plots, video, progress,
+                                policy_kwargs, run_info, old_info, camera_mismatch)
 
 
 def _make_folder(out: Path, run_info: dict) -> None:
