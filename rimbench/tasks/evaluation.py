@@ -65,14 +65,12 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
         out            the results folder (default results/BENCHMARK-SPLIT-POLICY-sSEED).
         episode_file   an episode set (.json.gz) to run instead of the benchmark's own.
         plots          draw trajectory maps of the first `plots` episodes.
-        video          also write MP4s of those episodes (camera beside the map); a machine
-                       that cannot write MP4s gets a warning and no videos.
+        video          also MP4s of those episodes, camera beside the map (no encoder: a warning).
         progress       show a progress bar.
         policy_kwargs  keyword arguments for the policy (e.g. {"checkpoint": PATH}).
-        oracle_stop    a diagnostic, not a policy result: the policy's own `stop` is withheld
-                       (it must take own_stop=False) and `stop` is sent for it the first step
-                       it stands within the success region, so SR and SPL measure the
-                       navigation alone. The run is marked as such.
+        oracle_stop    a diagnostic (the run is marked so): the policy's own `stop` is withheld
+                       (own_stop=False) and `stop` is sent for it the first step it stands
+                       within the success region, so SR and SPL measure navigation alone.
         camera_mismatch  "refuse": a policy that knows its training camera (a checkpoint's
                        demo config) evaluated under another is an error naming both; "warn":
                        run it, warn on stderr, record the differing fields in run.json.
@@ -81,30 +79,24 @@ def evaluate(policy: str, benchmark: str | Benchmark = "objectnav-tiago", split:
                        batch 1 per actor; this process writes every file (distributed.py).
         shard          "i/n": only the i-th of n contiguous blocks of the selected episodes,
                        recorded in run.json; `rimbench merge` joins the shards' folders.
-        policy_in_workers  with several workers, True: a copy of the policy in each worker
-                       (batch 1), stepping its env and its share of the episodes on its
-                       own; False: the policy here, one batched call for all workers per
-                       step; None: the policy class's `parallel_slots` (fbe, random, oracle
-                       in the workers; the learned policies here). On a CPU, True is
-                       faster for learned policies too (docs/scale-out.md); their records
-                       may then differ where two logits tie within float error.
+        policy_in_workers  True: a copy of the policy in each worker (batch 1; on a CPU the
+                       faster way for learned policies too, docs/scale-out.md); False: one
+                       batched policy here; None: the policy class's `parallel_slots`.
 
     What it writes into `out`
         run.json        before the first episode: the run's identity (benchmark and task
                         settings, split, episode-set version and content hash, policy and
                         its weights' hashes, camera, seed, rimbench version, start time).
-        episodes.jsonl  one record per finished episode, appended and fsynced as it ends:
-                        ids, category, every registered metric, the start's geodesic
-                        distance, the trajectory [[x, y], ...] (start included), the actions,
-                        the seed and the wall time.
+        episodes.jsonl  one record per finished episode, appended and fsynced as it ends: ids,
+                        category, every metric, the start's geodesic distance, the trajectory
+                        [[x, y], ...] (start included), the actions, the seed, the wall time.
         summary.json    every metric's mean with a 95% bootstrap CI, overall and per
         summary.md      category, with counts and the run.json fields; written at the end.
         trajectories/EPISODE.png, videos/EPISODE.mp4   the pictures asked for.
 
-    Resume: running the same call again into the same `out` goes on where it stopped (a
-    killed run's half-written last line is cut off and redone) and summarises exactly as an
-    uninterrupted run. A folder holding another run (a different identity, other weights) is
-    refused with a RimbenchError, as is a folder another evaluate() is writing to.
+    Resume: the same call into the same `out` goes on where it stopped (a killed run's
+    half-written last line is redone) and summarises as an uninterrupted run. A folder of
+    another run (identity, weights) or one another evaluate() is writing to is refused.
 
     Returns the summary (summary.json's content): the run.json fields plus "episodes",
     "counts", "overall" and "per_category" ({metric: {"mean", "ci_low", "ci_high", "n"}}).
