@@ -306,7 +306,9 @@ def test_a_run_json_without_a_camera_resumes_under_the_benchmarks_camera(tmp_pat
 
 ROOT = Path(__file__).resolve().parents[1]   # the checkout: studies/ is no installed data
 SHIPPED = sorted(p.parent for folder in ("studies", "baselines")
-                 for p in (ROOT / folder).rglob("run.json"))
+                 for p in (ROOT / folder).rglob("run.json")
+                 if "table4" not in p.parts)   # a camera study's runs: their own cameras, below
+TABLE4 = ROOT / "studies" / "results" / "table4"
 
 
 def test_shipped_results_keep_their_identity_and_camera_labels():
@@ -321,6 +323,28 @@ def test_shipped_results_keep_their_identity_and_camera_labels():
         assert recorded_camera(info["camera"], info["benchmark"]).to_dict() == today
         labels[info["benchmark"]] = _camera(load_summary(directory))
     assert labels == {"objectnav-tiago": HABITAT_120, "objectnav-habitat": "0.88 m 79x63.5 160x120"}
+
+
+def test_the_committed_camera_study_ran_each_camera_it_names():
+    """studies/results/table4: every run under the camera the study resolved for its variant
+    (today's resolver makes the same of the study file), the cross runs recording the
+    training camera they differ from."""
+    from rimbench.training.study import load_study
+
+    study = load_study(ROOT / "studies" / "table4.toml")
+    cameras = {v.name: v.spec.to_dict() for v in study.variants}
+    resolved = json.loads((TABLE4 / "study.json").read_text())["variants"]
+    assert cameras == {v["name"]: v["camera_spec"] for v in resolved}
+    runs = sorted(p.parent for p in TABLE4.rglob("run.json"))
+    assert len(runs) == 9
+    for run in runs:
+        info = json.loads((run / "run.json").read_text())
+        evaluated = run.name.split("-on-")[-1]
+        assert info["camera"] == cameras[evaluated], run
+        assert recorded_camera(info["camera"], info["benchmark"]).to_dict() == info["camera"]
+        if "-on-" in run.name:
+            assert info["training_camera"] == cameras[run.name.split("-on-")[0]]
+            assert info["camera_mismatch"], run
 
 
 def test_shipped_baselines_rank_with_their_cameras(tmp_path):

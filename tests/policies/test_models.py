@@ -557,7 +557,7 @@ def test_shipped_checkpoints_load(kind):
     assert type(model) is dict(zip(KINDS, (RIM, GRUPolicyNet, EpisodicTransformer)))[kind]
 
 
-@pytest.mark.parametrize("kind", ["gru", "rim"])
+@pytest.mark.parametrize("kind", KINDS)
 def test_the_shipped_habitat_models_run_with_the_rules_they_were_chosen_with(kind):
     from rimbench.policies.base import PolicyContext, make_policy
     from rimbench.tasks.benchmark import get_benchmark
