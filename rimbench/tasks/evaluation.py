@@ -222,8 +222,6 @@ def _evaluate_locked(policy, envs: EnvSpec, chosen: list[tuple[int, Episode]], e
         context = PolicyContext.from_benchmark(envs.benchmark, envs.camera, num_envs=n_envs,
                                                seed=int(seed))
         agent = make_policy(str(policy), context, **policy_kwargs)
-        if engine.policy_in_workers is not None:
-            agent.parallel_slots = bool(engine.policy_in_workers)   # over the class's
         _check_training_camera(agent, envs.camera, camera_mismatch, run_info)
         run_info = record_policy(out, run_info, old_info, agent)
         envs = dataclasses.replace(envs, needs=frozenset(getattr(agent, "needs", frozenset())))
@@ -235,7 +233,8 @@ def _evaluate_locked(policy, envs: EnvSpec, chosen: list[tuple[int, Episode]], e
                         results_path, engine, progress, run_info, oracle)
         else:
             run_episodes(agent, envs, pending, finished, selected, n_envs, int(seed),
-                         results_path, videos, progress=progress, oracle_stop=oracle)
+                         results_path, videos, progress=progress, oracle_stop=oracle,
+                         in_workers=engine.policy_in_workers)
     elif old_info is not None:
         run_info = {**old_info}
 

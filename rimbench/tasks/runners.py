@@ -348,11 +348,13 @@ class EpisodeLoop:
 # Policies that run inside the workers
 # ------------------------------------------------------------------------------------------
 
-def runs_in_workers(agent, num_envs: int, videos: EpisodeVideos) -> bool:
-    """Whether `run_episodes` runs `agent` inside its workers: a policy that declares
-    `parallel_slots`, on more than one env, in a run without videos (their frames and maps
-    are drawn here)."""
-    return num_envs > 1 and bool(getattr(agent, "parallel_slots", False)) and not videos.episode_ids
+def runs_in_workers(agent, num_envs: int, videos: EpisodeVideos,
+                    in_workers: bool | None = None) -> bool:
+    """Whether `run_episodes` runs `agent` inside its workers: `in_workers` when given, else a
+    policy that declares `parallel_slots`; on more than one env, in a run without videos
+    (their frames and maps are drawn here)."""
+    wanted = getattr(agent, "parallel_slots", False) if in_workers is None else in_workers
+    return num_envs > 1 and bool(wanted) and not videos.episode_ids
 
 
 class _QueueSink:
@@ -433,18 +435,20 @@ def run_in_workers(agent, envs: EnvSpec, shares: list[list], seed: int, sink: Fi
 
 def run_episodes(agent, envs: EnvSpec, pending: list[tuple[int, Episode]], finished: dict,
                  selected: list[Episode], num_envs: int, seed: int, results_path: Path,
-                 videos: EpisodeVideos, progress: bool = True, oracle_stop: bool = False) -> None:
+                 videos: EpisodeVideos, progress: bool = True, oracle_stop: bool = False,
+                 in_workers: bool | None = None) -> None:
     """Run the `pending` (index, episode) pairs of `selected` in `num_envs` envs, each env on
     a contiguous share (few houses each, so few scene loads). Every finished episode's record
     is appended to results_path and put into `finished` (episode id -> record) as it ends;
     after Ctrl-C or an error the workers are stopped and what finished stays on disk. A
-    policy that declares parallel_slots runs inside the workers (`run_in_workers`)."""
+    policy that declares parallel_slots, or any with `in_workers`, runs inside the workers
+    (`run_in_workers`)."""
     label = f"{envs.benchmark.name}/{envs.split} {getattr(agent, 'name', '')}".strip()
     sink = FinishedEpisodes(results_path, finished, selected, label, progress)
     runner = loop = None
     interrupted = False
     try:
-        if runs_in_workers(agent, num_envs, videos):
+        if runs_in_workers(agent, num_envs, videos, in_workers):
             run_in_workers(agent, envs, share(pending, num_envs), seed, sink, oracle_stop)
             return
         runner = envs.open(num_envs)

@@ -99,3 +99,6 @@ def test_only_declared_policies_run_in_workers():
     assert not runs_in_workers(WorkerRandom.__new__(WorkerRandom), 1, none)   # one env: here
     assert not runs_in_workers(WorkerRandom.__new__(WorkerRandom), 2, some)   # videos: here
     assert not runs_in_workers(np.random.default_rng(0), 2, none)             # undeclared
+    # run --policy-in-workers / --policy-in-main over the class's choice
+    assert runs_in_workers(np.random.default_rng(0), 2, none, in_workers=True)
+    assert not runs_in_workers(WorkerRandom.__new__(WorkerRandom), 2, none, in_workers=False)
