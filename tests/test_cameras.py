@@ -305,10 +305,12 @@ def test_a_run_json_without_a_camera_resumes_under_the_benchmarks_camera(tmp_pat
 
 
 ROOT = Path(__file__).resolve().parents[1]   # the checkout: studies/ is no installed data
+# committed camera studies (studies/results/NAME with the study.json of studies/NAME.toml):
+# their runs have their variants' cameras, checked below
+STUDIES = sorted(p.parent for p in (ROOT / "studies" / "results").glob("*/study.json"))
 SHIPPED = sorted(p.parent for folder in ("studies", "baselines")
                  for p in (ROOT / folder).rglob("run.json")
-                 if "table4" not in p.parts)   # a camera study's runs: their own cameras, below
-TABLE4 = ROOT / "studies" / "results" / "table4"
+                 if not any(study in p.parents for study in STUDIES))
 
 
 def test_shipped_results_keep_their_identity_and_camera_labels():
@@ -325,18 +327,19 @@ def test_shipped_results_keep_their_identity_and_camera_labels():
     assert labels == {"objectnav-tiago": HABITAT_120, "objectnav-habitat": "0.88 m 79x63.5 160x120"}
 
 
-def test_the_committed_camera_study_ran_each_camera_it_names():
-    """studies/results/table4: every run under the camera the study resolved for its variant
+@pytest.mark.parametrize("results", STUDIES, ids=lambda p: p.name)
+def test_the_committed_camera_studies_ran_each_camera_they_name(results):
+    """studies/results/NAME: every run under the camera the study resolved for its variant
     (today's resolver makes the same of the study file), the cross runs recording the
     training camera they differ from."""
     from rimbench.training.study import load_study
 
-    study = load_study(ROOT / "studies" / "table4.toml")
+    study = load_study(ROOT / "studies" / f"{results.name}.toml")
     cameras = {v.name: v.spec.to_dict() for v in study.variants}
-    resolved = json.loads((TABLE4 / "study.json").read_text())["variants"]
+    resolved = json.loads((results / "study.json").read_text())["variants"]
     assert cameras == {v["name"]: v["camera_spec"] for v in resolved}
-    runs = sorted(p.parent for p in TABLE4.rglob("run.json"))
-    assert len(runs) == 9
+    runs = sorted(p.parent for p in results.rglob("run.json"))
+    assert len(runs) == len(cameras) ** 2          # each variant's own run, then the cross runs
     for run in runs:
         info = json.loads((run / "run.json").read_text())
         evaluated = run.name.split("-on-")[-1]
@@ -353,4 +356,4 @@ def test_shipped_baselines_rank_with_their_cameras(tmp_path):
                          and d.parent.parent.parent.name == "baselines"], out=tmp_path)
     rows = [line for line in board.splitlines() if line.startswith("| ") and
             line.split("|")[1].strip().isdigit()]
-    assert len(rows) == 6 and all(f"| {HABITAT_120} |" in row for row in rows)
+    assert len(rows) == 7 and all(f"| {HABITAT_120} |" in row for row in rows)

@@ -557,19 +557,26 @@ def test_shipped_checkpoints_load(kind):
     assert type(model) is dict(zip(KINDS, (RIM, GRUPolicyNet, EpisodicTransformer)))[kind]
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_the_shipped_habitat_models_run_with_the_rules_they_were_chosen_with(kind):
+# the models retrained with the learned goal detector: objectnav-habitat's three, and
+# objectnav-tiago's GRU (its rim and episodic are still the paper recipe's first files)
+DETECTOR_MODELS = [("objectnav-habitat", kind) for kind in KINDS] + [("objectnav-tiago", "gru")]
+
+
+@pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)
+def test_the_shipped_detector_models_run_with_the_rules_they_were_chosen_with(benchmark, kind):
     from rimbench.policies.base import PolicyContext, make_policy
     from rimbench.tasks.benchmark import get_benchmark
 
-    context = PolicyContext.from_benchmark(get_benchmark("objectnav-habitat"), num_envs=1,
+    context = PolicyContext.from_benchmark(get_benchmark(benchmark), num_envs=1,
                                            measure_camera=False)
     policy = make_policy(kind, context)        # the benchmark's default checkpoint
-    assert policy.checkpoint.endswith(f"objectnav-habitat/{kind}-cpu-small.safetensors")
+    assert policy.checkpoint.endswith(f"{benchmark}/{kind}-cpu-small.safetensors")
     assert policy.model.config.goal_detector and policy.model.encoder.detector is not None
     assert policy.sample and policy.stop_gate == 0.5
     assert policy.identity()["inference"] == {"sample": True, "stop_gate": 0.5}
     assert not make_policy(kind, context, sample=False).sample
+    # trained under the benchmark's own camera, so `run` takes it without a warning
+    assert policy.training_camera.differences(get_benchmark(benchmark).camera()) == []
 
 
 # --------------------------------------------------------------------------- configs
