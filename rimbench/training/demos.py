@@ -42,6 +42,8 @@ import io
 import json
 import math
 import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -467,15 +469,39 @@ def _collected(out: Path, jobs: list, workers, backend: str, address):
         yield summary
 
 
+POOL_STARTS = 3   # a worker that dies (a rare segfault inside Mesa) is retried in a new pool
+
+
 def _run_house_jobs(worker, jobs: list, workers: int):
-    """Yield worker(job) for each job: in this process, or in a pool as they finish."""
+    """Yield worker(job) for each job: in this process, or in a pool as they finish. A worker
+    that dies takes only its own house: the houses it left are run again in a new pool, up
+    to POOL_STARTS pools in all (a multiprocessing.Pool would wait for them forever)."""
     if workers == 1 or len(jobs) <= 1:
         for job in jobs:
             yield worker(job)
         return
-    # spawn: workers start clean (no GL context or torch threads inherited)
-    with mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=one_render_thread) as pool:
-        yield from pool.imap_unordered(worker, jobs)
+    pending = list(jobs)
+    for _ in range(POOL_STARTS):
+        # spawn: workers start clean (no GL context or torch threads inherited)
+        pool = ProcessPoolExecutor(min(workers, len(pending)), mp_context=mp.get_context("spawn"),
+                                   initializer=one_render_thread)
+        try:
+            futures = {pool.submit(worker, job): job for job in pending}
+            pending = []
+            for future in as_completed(futures):
+                try:
+                    result = future.result()
+                except BrokenProcessPool:
+                    pending.append(futures[future])
+                    continue
+                yield result
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        if not pending:
+            return
+    seeds = ", ".join(str(seed) for seed in sorted(job.seed for job in pending))
+    raise RimbenchError(f"demo workers died {POOL_STARTS} times on houses {seeds}; the houses "
+                        f"finished are kept, run the command again to resume")
 
 
 def _finish(out: Path, manifest: dict) -> "DemoSet":

@@ -734,3 +734,35 @@ def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpo
         collect_demos(tmp_path / "bad", benchmark=BENCH, split="val", episodes=2, per_house=2,
                       encoder=encoder_file, learner=str(checkpoints["gru"]), perturb=0.2,
                       progress=False)
+
+
+def _house_dies_once(job):
+    """A demo worker for the pool test: house 1's first attempt kills its process (as a
+    segfault inside Mesa would); every other call returns its seed."""
+    import os
+    from pathlib import Path
+
+    marker = Path(job.folder) / f"tried-{job.seed}"
+    if job.seed == 1 and not marker.exists():
+        marker.write_text("")
+        os._exit(11)
+    return job.seed
+
+
+def test_a_demo_worker_that_dies_costs_only_its_house(tmp_path):
+    from types import SimpleNamespace
+
+    from rimbench.training import demos
+
+    jobs = [SimpleNamespace(seed=seed, folder=str(tmp_path)) for seed in range(4)]
+    # the dead worker's house runs again in a new pool, where multiprocessing.Pool hung
+    assert sorted(demos._run_house_jobs(_house_dies_once, jobs, workers=2)) == [0, 1, 2, 3]
+    # houses whose workers always die are named after the last pool, not waited for
+    with pytest.raises(RimbenchError, match=f"died {demos.POOL_STARTS} times on houses 1, 3;"):
+        list(demos._run_house_jobs(_always_dies, jobs[1::2], workers=2))
+
+
+def _always_dies(job):
+    import os
+
+    os._exit(11)
