@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -590,8 +591,10 @@ def metric_bar_chart(title: str, groups, metrics) -> np.ndarray:
                 cv2.line(img, (x - 3, ref), (x + bar + 3, ref), (0, 0, 0), 2)
         cv2.putText(img, name[:22], (x0 - 10, top + height + 18), font, 0.38, (20, 20, 20), 1,
                     cv2.LINE_AA)
-        cv2.putText(img, subtitle[:24], (x0 - 10, top + height + 34), font, 0.32, (90, 90, 90), 1,
-                    cv2.LINE_AA)
+        # the subtitle is what tells the groups apart (a camera's tilt comes last): wrapped, not cut
+        for k, line in enumerate(textwrap.wrap(subtitle, 24)[:3]):
+            cv2.putText(img, line, (x0 - 10, top + height + 34 + 14 * k), font, 0.32, (90, 90, 90), 1,
+                        cv2.LINE_AA)
     cv2.putText(img, title, (8, 20), font, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
     for j, (_, label) in enumerate(metrics):
         x = left + j * 90

@@ -55,3 +55,17 @@ def test_an_aborted_video_leaves_no_file(tmp_path):
     rec.add(np.zeros((48, 64, 3), np.uint8), [(0.0, 0.0)], heading=0.0)
     rec.abort()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bar_chart_draws_a_long_subtitle_whole_on_more_lines():
+    """A camera study's groups differ only at the end of their camera line (the tilt): a
+    subtitle cut to the first line would draw two variants the same."""
+    stats = {"sr": {"mean": 20.0, "ci_low": 15.0, "ci_high": 25.0}}
+
+    def chart(subtitle):
+        return views.metric_bar_chart("t", [("a", subtitle, stats, {})], [("sr", "SR")])
+
+    short, long = chart("1.20 m 55x42"), chart("1.20 m 55x42 160x120 tilt -20")
+    second_line = slice(50 + 300 + 38, 50 + 300 + 52)      # below the first subtitle line
+    assert (short[second_line] == 255).all()
+    assert (long[second_line] < 200).any()
