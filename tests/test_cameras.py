@@ -356,4 +356,4 @@ def test_shipped_baselines_rank_with_their_cameras(tmp_path):
                          and d.parent.parent.parent.name == "baselines"], out=tmp_path)
     rows = [line for line in board.splitlines() if line.startswith("| ") and
             line.split("|")[1].strip().isdigit()]
-    assert len(rows) == 7 and all(f"| {HABITAT_120} |" in row for row in rows)
+    assert len(rows) == 8 and all(f"| {HABITAT_120} |" in row for row in rows)

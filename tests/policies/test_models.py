@@ -559,7 +559,8 @@ def test_shipped_checkpoints_load(kind):
 
 # the models retrained with the learned goal detector: objectnav-habitat's three, and
 # objectnav-tiago's GRU (its rim and episodic are still the paper recipe's first files)
-DETECTOR_MODELS = [("objectnav-habitat", kind) for kind in KINDS] + [("objectnav-tiago", "gru")]
+DETECTOR_MODELS = [("objectnav-habitat", kind) for kind in KINDS] + \
+    [("objectnav-tiago", kind) for kind in ("gru", "episodic")]
 
 
 @pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)

@@ -560,7 +560,8 @@ def test_default_checkpoints_are_per_benchmark(monkeypatch, tmp_path):
     habitat = PolicyContext.from_benchmark("objectnav-habitat", measure_camera=False)
     assert tiago.benchmark == "objectnav-tiago" and habitat.benchmark == "objectnav-habitat"
     # objectnav-tiago: its own folder where a model was retrained there, else the first files
-    assert learned.shipped_checkpoint("gru-cpu-small", "objectnav-tiago").parent.name == "objectnav-tiago"
+    for kind in ("gru", "episodic"):
+        assert learned.shipped_checkpoint(f"{kind}-cpu-small", "objectnav-tiago").parent.name == "objectnav-tiago"
     assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-tiago").parent.name == "checkpoints"
     assert learned.shipped_checkpoint("rim-cpu-small") == learned.shipped_checkpoint("rim-cpu-small", "objectnav-tiago")
     assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-habitat").parent.name == "objectnav-habitat"
