@@ -176,7 +176,9 @@ class LearnedPolicy(Policy):
             raise RimbenchError(f"no shipped {self.kind} checkpoint for benchmark "
                                 f"{context.benchmark or 'objectnav-tiago'} ({path}); train one with "
                                 f"`rimbench train --policy {self.kind}` and pass checkpoint=FILE")
-        self.model = load_checkpoint(path, expected_kind=self.kind)
+        # an inference copy: its state (RIM's M_0 is computed from weights) then carries no
+        # autograd graph, which would also stop it pickling into `--policy-in-workers` workers
+        self.model = load_checkpoint(path, expected_kind=self.kind).requires_grad_(False)
         self.checkpoint = str(path)
         self.checkpoint_sha256 = file_sha256(path)
         extra = getattr(self.model, "checkpoint_extra", {}) or {}

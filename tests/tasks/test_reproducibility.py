@@ -104,13 +104,15 @@ def test_same_records_with_workers_and_across_a_kill(setup, policy):
 
 
 @pytest.mark.slow
-def test_a_learned_policy_in_the_workers_takes_the_same_actions(setup):
-    """`--policy-in-workers`: a copy of the GRU beside each env (batch 1) takes the actions of
-    the batched one in one process, drawn moves included (their streams are per episode)."""
+@pytest.mark.parametrize("policy", ["gru", "rim"])
+def test_a_learned_policy_in_the_workers_takes_the_same_actions(setup, policy):
+    """`--policy-in-workers`: a copy of the model beside each env (batch 1) takes the actions
+    of the batched one in one process, drawn moves included (their streams are per episode).
+    RIM's map state is computed from its weights, so it must hold no autograd graph to pickle."""
     root = setup["root"]
-    one, two = root / "gru-sample-one", root / "gru-sample-w2-in-workers"
-    run_cli(command(setup, "gru", one) + ["--sample"])
-    run_cli(command(setup, "gru", two, workers=2) + ["--sample", "--policy-in-workers"])
+    one, two = root / f"{policy}-sample-one", root / f"{policy}-sample-w2-in-workers"
+    run_cli(command(setup, policy, one) + ["--sample"])
+    run_cli(command(setup, policy, two, workers=2) + ["--sample", "--policy-in-workers"])
     assert records(two, True) == records(one, True) and len(records(one, True)) == 4
 
 
