@@ -19,6 +19,7 @@ from dm_control import mjcf
 
 from rimbench.cli import main
 from rimbench.errors import RimbenchError
+from rimbench.resources import data_path
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.sim.camera import CameraSpec, camera_preset
 from rimbench.sim.render import Renderer
@@ -28,6 +29,9 @@ from rimbench.tasks.leaderboard import _camera, leaderboard, load_summary
 from rimbench.tasks.runs import check_out
 from rimbench.training.demos import DemoSet, collect_demos
 from tests.tasks.small_task import small_task
+
+# objectnav-tiago's first, paper-recipe RIM: trained on demos that recorded no camera
+PAPER_RECIPE_RIM = str(data_path("baselines", "checkpoints", "rim-cpu-small.safetensors"))
 
 HABITAT_120 = "1.20 m 55x42 160x120 tilt -20"   # tiago-d435-tilt20 at the benchmarks' size
 
@@ -286,7 +290,7 @@ def test_checkpoints_without_a_recorded_camera_read_as_their_benchmarks_camera_t
     from rimbench.policies.base import PolicyContext, make_policy
 
     context = PolicyContext.from_benchmark("objectnav-tiago", measure_camera=False)
-    shipped = make_policy("rim", context)   # baselines/checkpoints: demos without a camera
+    shipped = make_policy("rim", context, checkpoint=PAPER_RECIPE_RIM)
     assert shipped.training_camera == LEGACY_CAMERAS["objectnav-tiago"]
     assert shipped.training_camera.differences(get_benchmark("objectnav-tiago").camera()) == []
     assert shipped.training_camera.label() == HABITAT_120
@@ -356,4 +360,4 @@ def test_shipped_baselines_rank_with_their_cameras(tmp_path):
                          and d.parent.parent.parent.name == "baselines"], out=tmp_path)
     rows = [line for line in board.splitlines() if line.startswith("| ") and
             line.split("|")[1].strip().isdigit()]
-    assert len(rows) == 8 and all(f"| {HABITAT_120} |" in row for row in rows)
+    assert len(rows) == 9 and all(f"| {HABITAT_120} |" in row for row in rows)

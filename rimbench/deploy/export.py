@@ -81,6 +81,15 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     context = PolicyContext.from_benchmark(bench)
     kwargs = {"checkpoint": checkpoint} if checkpoint else {}
     policy = make_policy(policy_name, context, **kwargs)
+    # the archive is the model's argmax with the collision rule and the lidar guard; rules it
+    # cannot carry would make the robot run another policy than the one evaluated
+    dropped = {k: v for k, v in (("sample", policy.sample), ("stop_gate", policy.stop_gate),
+                                 ("stop_threshold", policy.stop_threshold)) if v}
+    if dropped:
+        raise RimbenchError(f"checkpoint {policy.checkpoint} runs with {dropped}, which a "
+                            f"TorchScript archive does not carry: serve it (`rimbench serve`), or "
+                            f"export an argmax checkpoint (e.g. --checkpoint "
+                            f"baselines/checkpoints/{policy_name}-cpu-small.safetensors)")
     if policy.model.config.goal_detector and policy.model.config.detector_source == "ground-truth":
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")

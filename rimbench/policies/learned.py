@@ -52,14 +52,9 @@ from rimbench.tasks.targets import semantic_targets
 def shipped_checkpoint(name: str, benchmark: str = ""):
     """The default checkpoint NAME (e.g. 'rim-cpu-small') of a benchmark, in
     baselines/checkpoints/BENCHMARK/ (checkpoints are trained for one robot and camera;
-    another benchmark's would run blind). The default benchmark falls back to
-    baselines/checkpoints/NAME, its first checkpoints (the paper's recipe), for a model
-    not yet retrained with a newer one."""
-    benchmark = benchmark or DEFAULT_BENCHMARK
-    own = data_path("baselines", "checkpoints", benchmark, f"{name}.safetensors")
-    if benchmark == DEFAULT_BENCHMARK and not own.is_file():
-        return data_path("baselines", "checkpoints", f"{name}.safetensors")
-    return own
+    another benchmark's would run blind). The files directly in baselines/checkpoints/ are
+    objectnav-tiago's first, paper-recipe checkpoints, run only when named."""
+    return data_path("baselines", "checkpoints", benchmark or DEFAULT_BENCHMARK, f"{name}.safetensors")
 
 
 # The inference rules a caller or a checkpoint may set, with their built-in defaults (the

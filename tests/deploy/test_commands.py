@@ -10,6 +10,7 @@ from click.testing import CliRunner
 
 from rimbench.deploy.client import PolicyClient
 from rimbench.deploy.commands import export, serve
+from rimbench.resources import data_path
 
 
 def test_serve_answers_then_stops(monkeypatch):
@@ -49,7 +50,8 @@ def test_serve_refuses_bad_options():
 def test_export_writes_a_loadable_archive(tmp_path):
     runner = CliRunner()
     out = tmp_path / "nested" / "gru.pt"
-    result = runner.invoke(export, ["--policy", "gru", "--out", str(out)])
+    argmax = str(data_path("baselines", "checkpoints", "gru-cpu-small.safetensors"))   # paper recipe
+    result = runner.invoke(export, ["--policy", "gru", "--checkpoint", argmax, "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert f"wrote {out} (gru from gru-cpu-small.safetensors" in result.output
     net = torch.jit.load(str(out))

@@ -18,9 +18,12 @@ import torch
 from rimbench.deploy.export import EXTRA_FILE, export_policy
 from rimbench.errors import RimbenchError
 from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
 
 DOC = Path(__file__).parents[2] / "docs" / "robot-interface.md"
+# objectnav-tiago's paper-recipe RIM, an argmax policy: what an archive carries whole
+RIM_ARGMAX = str(data_path("baselines", "checkpoints", "rim-cpu-small.safetensors"))
 KEYS = ("rgb", "depth", "gps", "compass", "lidar")
 
 
@@ -33,7 +36,7 @@ def reference_code() -> str:
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "rim.pt"
-    meta = export_policy("rim", out)
+    meta = export_policy("rim", out, checkpoint=RIM_ARGMAX)
     return out, meta
 
 
@@ -63,7 +66,7 @@ def episode():
     context = PolicyContext.from_benchmark("objectnav-tiago")
     obs, _ = env.reset(seed=3, options={"episode_index": 3})
     goal = int(obs["objectgoal"][0])
-    live = make_policy("rim", context)
+    live = make_policy("rim", context, checkpoint=RIM_ARGMAX)
     live.reset(0, goal)
     raw = [obs]
     for _ in range(40):
@@ -73,7 +76,7 @@ def episode():
         raw.append(obs)
     env.close()
     observations = perturbed(raw)
-    policy = make_policy("rim", context)
+    policy = make_policy("rim", context, checkpoint=RIM_ARGMAX)
     policy.reset(0, goal)
     actions, logits, vetoes = [], [], 0
     for obs in observations:
@@ -101,7 +104,7 @@ def test_exported_logits_match_the_torch_model(archive, episode):
     path, meta = archive
     goal, observations, actions, want = episode
     net = torch.jit.load(str(path))
-    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"))
+    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=RIM_ARGMAX)
     model, encoder = policy.model, policy.encoder
     memory, ref_memory = net.initial_memory.clone(), model.initial_state(1)
     for k, obs in enumerate(observations[:8]):                 # the model alone, step by step
@@ -157,4 +160,7 @@ def test_unexportable_requests_are_refused(tmp_path):
         export_policy("rim", tmp_path / "x.onnx", fmt="onnx")
     with pytest.raises(RimbenchError, match="episodic"):
         export_policy("episodic", tmp_path / "x.pt")
+    # the shipped default samples its moves and gates its stop: an archive would run its argmax
+    with pytest.raises(RimbenchError, match=r"runs with \{'sample': True, 'stop_gate': 0.5\}.*rimbench serve"):
+        export_policy("rim", tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()

@@ -557,10 +557,9 @@ def test_shipped_checkpoints_load(kind):
     assert type(model) is dict(zip(KINDS, (RIM, GRUPolicyNet, EpisodicTransformer)))[kind]
 
 
-# the models retrained with the learned goal detector: objectnav-habitat's three, and
-# objectnav-tiago's GRU (its rim and episodic are still the paper recipe's first files)
-DETECTOR_MODELS = [("objectnav-habitat", kind) for kind in KINDS] + \
-    [("objectnav-tiago", kind) for kind in ("gru", "episodic")]
+# the benchmarks' default models, all retrained with the learned goal detector
+DETECTOR_MODELS = [(benchmark, kind) for benchmark in ("objectnav-habitat", "objectnav-tiago")
+                   for kind in KINDS]
 
 
 @pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)

@@ -559,10 +559,9 @@ def test_default_checkpoints_are_per_benchmark(monkeypatch, tmp_path):
     tiago = PolicyContext.from_benchmark("objectnav-tiago", measure_camera=False)
     habitat = PolicyContext.from_benchmark("objectnav-habitat", measure_camera=False)
     assert tiago.benchmark == "objectnav-tiago" and habitat.benchmark == "objectnav-habitat"
-    # objectnav-tiago: its own folder where a model was retrained there, else the first files
-    for kind in ("gru", "episodic"):
+    # each benchmark's own folder; the first files in baselines/checkpoints/ only when named
+    for kind in ("rim", "gru", "episodic"):
         assert learned.shipped_checkpoint(f"{kind}-cpu-small", "objectnav-tiago").parent.name == "objectnav-tiago"
-    assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-tiago").parent.name == "checkpoints"
     assert learned.shipped_checkpoint("rim-cpu-small") == learned.shipped_checkpoint("rim-cpu-small", "objectnav-tiago")
     assert learned.shipped_checkpoint("rim-cpu-small", "objectnav-habitat").parent.name == "objectnav-habitat"
     # a benchmark without its own checkpoints is refused, not run with another robot's
