@@ -62,5 +62,9 @@ def export(policy, fmt, out, benchmark, checkpoint):
 
     check_writable(out, kind="file", what="--out")
     meta = export_policy(policy, out, benchmark, checkpoint, fmt)
+    rules = [r for r, on in (("sampled moves", meta["sample"]),
+                             (f"stop gate {meta['stop_gate']:g}", meta["stop_gate"]),
+                             (f"stop threshold {meta['stop_threshold']:g}", meta["stop_threshold"])) if on]
     click.echo(f"wrote {out} ({policy} from {meta['checkpoint']}, memory "
-               f"{tuple(meta['memory_shape'])}, sha256 {file_sha256(out)[:16]})")
+               f"{tuple(meta['memory_shape'])}, {', '.join(rules) or 'argmax'}, "
+               f"sha256 {file_sha256(out)[:16]})")

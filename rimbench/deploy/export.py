@@ -4,16 +4,19 @@ policy as a TorchScript archive that runs with torch alone (no rimbench import).
 The archive's `forward` is the frozen RGB-D encoder (its resize and normalisation included)
 and one model step, with the recurrent memory as an explicit input and output:
 
-    logits, memory = net(rgb, depth, gps, compass, objectgoal, prev_action, step, memory)
+    logits, memory, goal = net(rgb, depth, gps, compass, objectgoal, prev_action, step, memory)
     rgb (1, H, W, 3) uint8 | depth (1, H, W, 1) float32 m | gps (1, 2) float32 | compass (1, 1)
     float32 | objectgoal, prev_action, step (1,) int64 | memory as `net.initial_memory`
-    -> logits (1, 6) float32 over the action ids, the next memory
+    -> logits (1, 6) float32 over the action ids, the next memory, and goal (1,) float32, the
+    model's goal detector's P(goal in view) (1 for a model without one)
 
 An episode starts from `net.initial_memory`, prev_action = `none_action` and step = 0; the
-archive's extra file `rimbench.json` holds these, the contract (rimbench.deploy.contract)
-and where the weights came from. What the policy does around the logits (the collision
-mask after a blocked move, the lidar guard) is the robot's, in a few lines of numpy:
-docs/robot-interface.md has the reference implementation, which the tests run.
+archive's extra file `rimbench.json` holds these, the contract (rimbench.deploy.contract),
+the inference rules the checkpoint runs with (sampled moves, the stop gate on `goal`, the
+stop threshold) and where the weights came from. What the policy does around the outputs
+(those rules, the collision mask after a blocked move, the lidar guard) is the robot's, in a
+few lines of numpy: docs/robot-interface.md has the reference implementation, which the
+tests run against rimbench's own policy.
 
 The traced graph is fixed to the benchmark camera's H x W and batch 1. The episodic model's
 memory grows by one token a step, which a trace cannot follow: it is not exported. ONNX would
@@ -39,7 +42,7 @@ from rimbench.tasks.benchmark import get_benchmark
 FORMATS = ("torchscript",)
 EXPORTABLE = ("rim", "gru")
 EXTRA_FILE = "rimbench.json"
-EXPORT_VERSION = "rimbench-export-1"
+EXPORT_VERSION = "rimbench-export-2"   # 2: the goal output and the inference rules
 
 
 class PolicyStep(nn.Module):
@@ -56,7 +59,10 @@ class PolicyStep(nn.Module):
         rgb_f, depth_f = self._encoder._encode_batch(rgb, depth[..., 0])
         obs = {"rgb": rgb_f.float(), "depth": depth_f.float(), "gps": gps, "compass": compass,
                "objectgoal": objectgoal, "prev_action": prev_action, "step": step}
-        return self.model.step(obs, memory)
+        logits, memory = self.model.step(obs, memory)
+        if self.model.encoder.detector is None:
+            return logits, memory, torch.ones(1)
+        return logits, memory, self.model.encoder.goal_scores(obs, objectgoal)[:, 0]
 
 
 def example_inputs(contract: Contract, memory: torch.Tensor) -> tuple:
@@ -81,15 +87,6 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     context = PolicyContext.from_benchmark(bench)
     kwargs = {"checkpoint": checkpoint} if checkpoint else {}
     policy = make_policy(policy_name, context, **kwargs)
-    # the archive is the model's argmax with the collision rule and the lidar guard; rules it
-    # cannot carry would make the robot run another policy than the one evaluated
-    dropped = {k: v for k, v in (("sample", policy.sample), ("stop_gate", policy.stop_gate),
-                                 ("stop_threshold", policy.stop_threshold)) if v}
-    if dropped:
-        raise RimbenchError(f"checkpoint {policy.checkpoint} runs with {dropped}, which a "
-                            f"TorchScript archive does not carry: serve it (`rimbench serve`), or "
-                            f"export an argmax checkpoint (e.g. --checkpoint "
-                            f"baselines/checkpoints/{policy_name}-cpu-small.safetensors)")
     if policy.model.config.goal_detector and policy.model.config.detector_source == "ground-truth":
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")
@@ -115,10 +112,15 @@ def export_metadata(policy, contract: Contract, memory: torch.Tensor) -> dict:
         "format": EXPORT_VERSION,
         "policy": policy.kind,
         "inputs": ["rgb", "depth", "gps", "compass", "objectgoal", "prev_action", "step", "memory"],
-        "outputs": ["logits", "memory"],
+        "outputs": ["logits", "memory", "goal"],
         "memory_shape": list(memory.shape),
         "none_action": int(policy.model.config.num_actions),
         "lidar_guard_m": float(policy.guard.range_m) if policy.guard is not None else 0.0,
+        # what the evaluated policy does with the outputs (rimbench.policies.learned): moves
+        # drawn from the logits, a stop only while goal >= stop_gate and its softmax mass
+        # >= stop_threshold (0: off)
+        "sample": policy.sample, "stop_gate": policy.stop_gate,
+        "stop_threshold": policy.stop_threshold,
         "robot_radius": float(contract.robot_radius),
         "lidar_angles": list(contract.lidar_angles),
         # the blocked-move rule: a move or turn that achieved under half of its command

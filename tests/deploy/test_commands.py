@@ -50,16 +50,20 @@ def test_serve_refuses_bad_options():
 def test_export_writes_a_loadable_archive(tmp_path):
     runner = CliRunner()
     out = tmp_path / "nested" / "gru.pt"
-    argmax = str(data_path("baselines", "checkpoints", "gru-cpu-small.safetensors"))   # paper recipe
-    result = runner.invoke(export, ["--policy", "gru", "--checkpoint", argmax, "--out", str(out)])
+    result = runner.invoke(export, ["--policy", "gru", "--out", str(out)])      # the default
     assert result.exit_code == 0, result.output
-    assert f"wrote {out} (gru from gru-cpu-small.safetensors" in result.output
+    assert (f"wrote {out} (gru from gru-cpu-small.safetensors" in result.output
+            and "sampled moves, stop gate 0.5" in result.output)
     net = torch.jit.load(str(out))
     h, w = 120, 160
-    logits, memory = net(torch.zeros(1, h, w, 3, dtype=torch.uint8), torch.ones(1, h, w, 1),
-                         torch.zeros(1, 2), torch.zeros(1, 1), torch.zeros(1, dtype=torch.long),
-                         torch.full((1,), 6), torch.zeros(1, dtype=torch.long), net.initial_memory)
+    logits, memory, goal = net(torch.zeros(1, h, w, 3, dtype=torch.uint8), torch.ones(1, h, w, 1),
+                               torch.zeros(1, 2), torch.zeros(1, 1), torch.zeros(1, dtype=torch.long),
+                               torch.full((1,), 6), torch.zeros(1, dtype=torch.long), net.initial_memory)
     assert logits.shape == (1, 6) and memory.shape == net.initial_memory.shape
+    assert goal.shape == (1,) and 0.0 < float(goal) < 1.0        # its detector's P(goal in view)
+    argmax = str(data_path("baselines", "checkpoints", "gru-cpu-small.safetensors"))   # paper recipe
+    result = runner.invoke(export, ["--policy", "gru", "--checkpoint", argmax, "--out", str(out)])
+    assert result.exit_code == 0 and "memory (2, 1, 128), argmax, sha256" in result.output
     result = runner.invoke(export, ["--policy", "rim", "--out", str(tmp_path)])
     assert result.exit_code == 2 and "is a directory" in result.output
     result = runner.invoke(export, ["--policy", "rim", "--format", "onnx", "--out", str(out)])

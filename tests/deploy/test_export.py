@@ -1,7 +1,8 @@
 """The TorchScript export: its logits are the torch model's over a real episode, and the
 reference runner of docs/robot-interface.md (torch + numpy, run in a process that never
 imports rimbench) takes the in-process policy's actions, collisions and lidar vetoes
-included."""
+included, for an argmax checkpoint and for a shipped default that samples its moves and
+gates its stop on its goal detector."""
 
 from __future__ import annotations
 
@@ -18,12 +19,16 @@ import torch
 from rimbench.deploy.export import EXTRA_FILE, export_policy
 from rimbench.errors import RimbenchError
 from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.policies.learned import set_inference_defaults
 from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
 
 DOC = Path(__file__).parents[2] / "docs" / "robot-interface.md"
-# objectnav-tiago's paper-recipe RIM, an argmax policy: what an archive carries whole
+# objectnav-tiago's paper-recipe RIM, an argmax policy, and its default RIM (the detector
+# recipe: moves sampled, stop gated at P(goal in view) >= 0.5)
 RIM_ARGMAX = str(data_path("baselines", "checkpoints", "rim-cpu-small.safetensors"))
+RIM_SAMPLED = str(data_path("baselines", "checkpoints", "objectnav-tiago", "rim-cpu-small.safetensors"))
+SEED = 11
 KEYS = ("rgb", "depth", "gps", "compass", "lidar")
 
 
@@ -38,6 +43,12 @@ def archive(tmp_path_factory):
     out = tmp_path_factory.mktemp("export") / "rim.pt"
     meta = export_policy("rim", out, checkpoint=RIM_ARGMAX)
     return out, meta
+
+
+@pytest.fixture(scope="module")
+def sampled_archive(tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "rim-sampled.pt"
+    return out, export_policy("rim", out)          # the benchmark's default checkpoint
 
 
 def perturbed(observations: list[dict]) -> list[dict]:
@@ -76,8 +87,16 @@ def episode():
         raw.append(obs)
     env.close()
     observations = perturbed(raw)
-    policy = make_policy("rim", context, checkpoint=RIM_ARGMAX)
-    policy.reset(0, goal)
+    actions, logits, vetoes = in_process(RIM_ARGMAX, goal, observations)
+    assert vetoes > 0, "the perturbed episode no longer exercises the lidar guard"
+    return goal, observations, actions, logits
+
+
+def in_process(checkpoint, goal, observations, seed=None):
+    """What rimbench's rim policy does on these observations: its actions, the logits of
+    every model step, and how many steps the lidar guard turned instead."""
+    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=checkpoint)
+    policy.reset(0, goal, seed=seed)
     actions, logits, vetoes = [], [], 0
     for obs in observations:
         before = policy.slots.step_index[0]
@@ -85,8 +104,7 @@ def episode():
         if policy.slots.step_index[0] > before:             # the model ran this step
             logits.append(policy.slots.last_logits[0].numpy())
         vetoes += policy.guard.turn[0] is not None           # the lidar guard turned instead
-    assert vetoes > 0, "the perturbed episode no longer exercises the lidar guard"
-    return goal, observations, actions, np.stack(logits)
+    return actions, np.stack(logits), vetoes
 
 
 def test_the_archive_carries_its_contract(archive):
@@ -111,7 +129,7 @@ def test_exported_logits_match_the_torch_model(archive, episode):
         tensors = [torch.from_numpy(obs[key])[None] for key in KEYS[:4]]
         goal_t, prev, step = torch.tensor([goal]), torch.tensor([k % 6]), torch.tensor([k])
         with torch.no_grad():
-            logits, memory = net(*tensors, goal_t, prev, step, memory)
+            logits, memory, _ = net(*tensors, goal_t, prev, step, memory)
             rgb, depth = encoder.encode(obs["rgb"][None], obs["depth"][None])
             ref, ref_memory = model.step({"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
                                           "gps": tensors[2], "compass": tensors[3], "objectgoal": goal_t,
@@ -120,39 +138,104 @@ def test_exported_logits_match_the_torch_model(archive, episode):
         np.testing.assert_allclose(memory.numpy(), ref_memory.numpy(), rtol=1e-4, atol=1e-5)
 
 
-def test_reference_runner_needs_only_torch_and_takes_the_policys_actions(archive, episode, tmp_path):
-    path, _ = archive
-    goal, observations, actions, logits = episode
-    assert Action.TURN_LEFT in actions or Action.TURN_RIGHT in actions
+def run_reference(path, goal, observations, tmp_path, seed=None) -> dict:
+    """The reference runner of docs/robot-interface.md on these observations, in a process
+    that must not import rimbench: its actions, the logits and goal outputs of each model
+    step, the steps whose best action was a stop it refused, and a fit_to_camera frame."""
     np.savez(tmp_path / "episode.npz", goal=goal,
              **{key: np.stack([o[key] for o in observations]) for key in KEYS})
     script = reference_code() + f"""
 import sys
 data = np.load({str(tmp_path / 'episode.npz')!r})
 policy = ExportedPolicy({str(path)!r})
-policy.reset(int(data["goal"]))
-actions, logits, last = [], [], None
+policy.reset(int(data["goal"]), seed={seed!r})
+actions, logits, goals, refused, last = [], [], [], 0, None
+net = policy.net
+def spy(*args):
+    out = net(*args)
+    goals.append(float(out[2][0]))
+    return out
+policy.net = spy
 for k in range(len(data["rgb"])):
     actions.append(policy.act({{key: data[key][k] for key in {KEYS!r}}}))
     if policy.logits is not last:
         logits.append(policy.logits)
         last = policy.logits
+        refused += best(policy.logits, set()) == STOP and STOP in policy.no_stop
 assert not [m for m in sys.modules if m.startswith("rimbench")], "imported rimbench"
 frame = fit_to_camera(np.arange(360 * 640).reshape(360, 640), (69.0, 42.0), (55.0, 42.0), (160, 120))
 np.savez({str(tmp_path / 'out.npz')!r}, actions=np.array(actions), logits=np.stack(logits),
-         frame=frame)
+         goals=np.array(goals), refused=refused, frame=frame)
 """
     done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
                           text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    out = np.load(tmp_path / "out.npz")
+    return dict(np.load(tmp_path / "out.npz"))
+
+
+def test_reference_runner_needs_only_torch_and_takes_the_policys_actions(archive, episode, tmp_path):
+    path, _ = archive
+    goal, observations, actions, logits = episode
+    assert Action.TURN_LEFT in actions or Action.TURN_RIGHT in actions
+    out = run_reference(path, goal, observations, tmp_path)
     assert out["actions"].tolist() == actions
     np.testing.assert_allclose(out["logits"], logits, rtol=1e-4, atol=1e-5)
     assert len(logits) < len(actions)            # collision steps re-chose without the model
+    assert (out["goals"] == 1.0).all()           # no goal detector: the gate never closes
     frame = out["frame"]   # 69 -> 55 deg keeps tan(27.5)/tan(34.5) = 76% of the width: 485 of 640
     assert frame.shape == (120, 160)
     cols = frame[0] % 640
     assert (cols[0], cols[-1]) == (77 + 1, 77 + 483) and frame[0, 0] // 640 == 1   # rows: all 360
+
+
+def test_a_sampled_stop_gated_default_exports_and_runs_as_evaluated(sampled_archive, episode, tmp_path):
+    """The shipped default draws its moves and takes a stop only while its detector sees the
+    goal: with the same seed the reference runner draws the same actions, and its goal
+    output is the detector's P(goal in view)."""
+    path, meta = sampled_archive
+    assert (meta["sample"], meta["stop_gate"], meta["stop_threshold"]) == (True, 0.5, 0.0)
+    assert meta["outputs"] == ["logits", "memory", "goal"]
+    goal, observations, argmax_actions, _ = episode
+    actions, logits, _ = in_process(RIM_SAMPLED, goal, observations, seed=SEED)
+    out = run_reference(path, goal, observations, tmp_path, seed=SEED)
+    assert out["actions"].tolist() == actions
+    np.testing.assert_allclose(out["logits"], logits, rtol=1e-4, atol=1e-5)
+    # the moves are drawn: another seed draws another episode
+    assert in_process(RIM_SAMPLED, goal, observations, seed=SEED + 1)[0] != actions
+    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=RIM_SAMPLED)
+    rgb, depth = policy.encoder.encode(observations[0]["rgb"][None], observations[0]["depth"][None])
+    with torch.no_grad():
+        p = policy.model.encoder.goal_scores({"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)},
+                                             torch.tensor([goal]))[0, 0]
+    assert 0.0 < out["goals"][0] < 1.0 and abs(out["goals"][0] - float(p)) < 1e-5
+
+
+def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
+    """A copy of the default whose stop logit is raised by 20 (so stop is always the best
+    action) and whose gate sits at the median of its detector's P(goal in view) over the
+    episode: half of its stops are refused, and the reference runner refuses the same ones."""
+    from safetensors.torch import load_file, save_file
+    from safetensors import safe_open
+
+    goal, observations, _, _ = episode
+    keen = tmp_path / "rim-stop-keen.safetensors"
+    tensors = load_file(RIM_SAMPLED)
+    tensors["action_head.bias"][Action.STOP] += 20.0
+    with safe_open(RIM_SAMPLED, "pt") as f:
+        save_file(tensors, keen, metadata=f.metadata())
+    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=str(keen))
+    probs = []
+    for obs in observations:
+        rgb, depth = policy.encoder.encode(obs["rgb"][None], obs["depth"][None])
+        with torch.no_grad():
+            probs.append(float(policy.model.encoder.goal_scores(
+                {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)}, torch.tensor([goal]))[0, 0]))
+    set_inference_defaults(keen, sample=True, stop_gate=float(np.median(probs)))
+    actions, _, _ = in_process(str(keen), goal, observations, seed=SEED)
+    export_policy("rim", tmp_path / "keen.pt", checkpoint=str(keen))
+    out = run_reference(tmp_path / "keen.pt", goal, observations, tmp_path, seed=SEED)
+    assert out["actions"].tolist() == actions
+    assert actions.count(Action.STOP) > 0 and out["refused"] > 0
 
 
 def test_unexportable_requests_are_refused(tmp_path):
@@ -160,7 +243,4 @@ def test_unexportable_requests_are_refused(tmp_path):
         export_policy("rim", tmp_path / "x.onnx", fmt="onnx")
     with pytest.raises(RimbenchError, match="episodic"):
         export_policy("episodic", tmp_path / "x.pt")
-    # the shipped default samples its moves and gates its stop: an archive would run its argmax
-    with pytest.raises(RimbenchError, match=r"runs with \{'sample': True, 'stop_gate': 0.5\}.*rimbench serve"):
-        export_policy("rim", tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()
