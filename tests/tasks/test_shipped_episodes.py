@@ -27,6 +27,7 @@ def cpu_has_avx512() -> bool:
     except OSError:
         return True      # not Linux: no known reason for a mismatch, so it fails
 
+
 SAMPLE = {("objectnav-tiago", "val"): "rimbench-v1/house_000003",
           ("objectnav-tiago", "test"): "rimbench-v1/house_000507",
           ("objectnav-habitat", "val"): "rimbench-v1/house_000012",
