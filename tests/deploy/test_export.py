@@ -138,6 +138,18 @@ def test_exported_logits_match_the_torch_model(archive, episode):
         np.testing.assert_allclose(memory.numpy(), ref_memory.numpy(), rtol=1e-4, atol=1e-5)
 
 
+def detector_probabilities(checkpoint, goal, observations) -> list[float]:
+    """The rim checkpoint's goal detector, P(goal in view), on each observation."""
+    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=checkpoint)
+    out = []
+    for obs in observations:
+        rgb, depth = policy.encoder.encode(obs["rgb"][None], obs["depth"][None])
+        with torch.no_grad():
+            out.append(float(policy.model.encoder.goal_scores(
+                {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)}, torch.tensor([goal]))[0, 0]))
+    return out
+
+
 def run_reference(path, goal, observations, tmp_path, seed=None) -> dict:
     """The reference runner of docs/robot-interface.md on these observations, in a process
     that must not import rimbench: its actions, the logits and goal outputs of each model
@@ -202,12 +214,8 @@ def test_a_sampled_stop_gated_default_exports_and_runs_as_evaluated(sampled_arch
     np.testing.assert_allclose(out["logits"], logits, rtol=1e-4, atol=1e-5)
     # the moves are drawn: another seed draws another episode
     assert in_process(RIM_SAMPLED, goal, observations, seed=SEED + 1)[0] != actions
-    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=RIM_SAMPLED)
-    rgb, depth = policy.encoder.encode(observations[0]["rgb"][None], observations[0]["depth"][None])
-    with torch.no_grad():
-        p = policy.model.encoder.goal_scores({"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)},
-                                             torch.tensor([goal]))[0, 0]
-    assert 0.0 < out["goals"][0] < 1.0 and abs(out["goals"][0] - float(p)) < 1e-5
+    p = detector_probabilities(RIM_SAMPLED, goal, observations[:1])[0]
+    assert 0.0 < out["goals"][0] < 1.0 and abs(out["goals"][0] - p) < 1e-5
 
 
 def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
@@ -223,13 +231,7 @@ def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
     tensors["action_head.bias"][Action.STOP] += 20.0
     with safe_open(RIM_SAMPLED, "pt") as f:
         save_file(tensors, keen, metadata=f.metadata())
-    policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=str(keen))
-    probs = []
-    for obs in observations:
-        rgb, depth = policy.encoder.encode(obs["rgb"][None], obs["depth"][None])
-        with torch.no_grad():
-            probs.append(float(policy.model.encoder.goal_scores(
-                {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)}, torch.tensor([goal]))[0, 0]))
+    probs = detector_probabilities(str(keen), goal, observations)
     set_inference_defaults(keen, sample=True, stop_gate=float(np.median(probs)))
     actions, _, _ = in_process(str(keen), goal, observations, seed=SEED)
     export_policy("rim", tmp_path / "keen.pt", checkpoint=str(keen))
