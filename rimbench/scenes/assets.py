@@ -31,12 +31,13 @@ from typing import Callable
 
 import numpy as np
 import trimesh
-from trimesh.transformations import rotation_matrix
 
 from rimbench.errors import RimbenchError
 from rimbench.scenes.canonical import shipped
 from rimbench.scenes.categories import MP3D_CATEGORIES
 from rimbench.scenes.convex import BuildTarget, DecompositionParams, convex_parts
+from rimbench.scenes.exact import (affine, cos, cylinder, icosphere, matmul4, revolve, rod, rotation,
+                                   sin, transformed)
 
 RGBA = tuple[float, float, float, float]
 
@@ -76,7 +77,7 @@ class Asset:
 # --------------------------------------------------------------------------------------
 # geometry helpers (all return watertight meshes)
 
-_SPHERE1 = trimesh.creation.icosphere(subdivisions=1).vertices.copy()
+_SPHERE1 = icosphere(1).vertices.copy()
 
 
 def _box(ext, c=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
@@ -91,17 +92,17 @@ def _box_lohi(lo, hi) -> trimesh.Trimesh:
 
 
 def _cyl(r, h, c=(0.0, 0.0, 0.0), n=16) -> trimesh.Trimesh:
-    m = trimesh.creation.cylinder(radius=float(r), height=float(h), sections=n)
+    m = cylinder(float(r), float(h), n)
     m.apply_translation(np.asarray(c, dtype=float))
     return m
 
 
 def _rod(p0, p1, r, n=10) -> trimesh.Trimesh:
-    return trimesh.creation.cylinder(radius=float(r), segment=np.array([p0, p1], dtype=float), sections=n)
+    return rod(p0, p1, float(r), n)
 
 
 def _ell(radii, c=(0.0, 0.0, 0.0), sub=2) -> trimesh.Trimesh:
-    s = trimesh.creation.icosphere(subdivisions=sub)
+    s = icosphere(sub)
     return trimesh.Trimesh(s.vertices * np.asarray(radii, float) + np.asarray(c, float), s.faces.copy())
 
 
@@ -131,11 +132,7 @@ def _pillow(ext, c=(0.0, 0.0, 0.0), edge=0.3, n=9) -> trimesh.Trimesh:
 
 
 def _revolve(profile, n=24) -> trimesh.Trimesh:
-    m = trimesh.creation.revolve(np.asarray(profile, dtype=float), sections=n)
-    m = trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
-    if m.volume < 0:
-        m.invert()
-    return m
+    return revolve(profile, n)
 
 
 def _frustum(r0, r1, h, c=(0.0, 0.0, 0.0), n=20) -> trimesh.Trimesh:
@@ -145,7 +142,7 @@ def _frustum(r0, r1, h, c=(0.0, 0.0, 0.0), n=20) -> trimesh.Trimesh:
 
 
 def _rotate(m: trimesh.Trimesh, angle: float, axis, point=(0.0, 0.0, 0.0)) -> trimesh.Trimesh:
-    m.apply_transform(rotation_matrix(angle, np.asarray(axis, float), np.asarray(point, float)))
+    m.vertices = affine(m.vertices, rotation(angle, axis, point))
     return m
 
 
@@ -245,8 +242,7 @@ class _B:
         """A non-convex part: canonical mesh, scaled per axis then moved (decomposed once)."""
         m = np.diag([*np.asarray(scale, float), 1.0])
         m[:3, 3] = np.asarray(offset, float)
-        mesh = canon.copy()
-        mesh.apply_transform(m)
+        mesh = transformed(canon, m)
         self.parts.append(_Part(name, mesh, rgba, False, canon=canon, matrix=m))
 
     def collider(self, meshes) -> None:
@@ -281,10 +277,8 @@ def _finish(b: _B, category: str | None, kind: str, variant: int, params: Decomp
         if p.convex:
             collision.append(trimesh.convex.convex_hull(mesh.vertices))
         else:
-            full = t @ p.matrix
-            for piece in convex_parts(p.canon, params, build):
-                piece.apply_transform(full)
-                collision.append(piece)
+            full = matmul4(t, p.matrix)
+            collision.extend(transformed(piece, full) for piece in convex_parts(p.canon, params, build))
     for c in b.colliders:
         collision.append(trimesh.Trimesh(np.asarray(c.vertices) + shift, np.asarray(c.faces), process=False))
     return Asset(category=category, kind=kind, variant=variant, parts=tuple(parts), collision=tuple(collision))
@@ -452,7 +446,7 @@ def _canon_foliage(variant: int) -> trimesh.Trimesh:
             rr = rng.uniform(0.05, 0.16)
             z = rng.uniform(0.15, 0.45)
             blobs.append(_ell((rng.uniform(0.12, 0.17), rng.uniform(0.12, 0.17), rng.uniform(0.12, 0.16)),
-                              (rr * np.cos(a), rr * np.sin(a), z), sub=1))
+                              (rr * cos(a), rr * sin(a), z), sub=1))
         blobs.append(_ell((0.15, 0.15, 0.16), (0, 0, 0.5), sub=1))
         blobs.append(_ell((0.12, 0.12, 0.12), (0, 0, 0.12), sub=1))
     elif variant == 1:  # tree crown, ~0.8 wide, 0.7 tall
@@ -460,7 +454,7 @@ def _canon_foliage(variant: int) -> trimesh.Trimesh:
             a = 2 * np.pi * k / 8 + rng.uniform(-0.3, 0.3)
             rr = rng.uniform(0.15, 0.25)
             blobs.append(_ell((rng.uniform(0.16, 0.22),) * 2 + (rng.uniform(0.14, 0.2),),
-                              (rr * np.cos(a), rr * np.sin(a), rng.uniform(0.2, 0.45)), sub=1))
+                              (rr * cos(a), rr * sin(a), rng.uniform(0.2, 0.45)), sub=1))
         blobs.append(_ell((0.24, 0.24, 0.22), (0, 0, 0.45), sub=1))
     elif variant == 2:  # snake plant: upright blade leaves, ~0.35 wide, 0.8 tall
         for k in range(9):
@@ -471,7 +465,7 @@ def _canon_foliage(variant: int) -> trimesh.Trimesh:
                           [0, 0.012, h * 0.4], [0, -0.012, h * 0.4], [0, 0.012, 0], [0, -0.012, 0]])
             _rotate(leaf, rng.uniform(0.05, 0.25), (0, 1, 0))
             _rotate(leaf, a, (0, 0, 1))
-            leaf.apply_translation((0.04 * np.cos(a), 0.04 * np.sin(a), 0))
+            leaf.apply_translation((0.04 * cos(a), 0.04 * sin(a), 0))
             blobs.append(leaf)
     else:  # small table plant: leafy mound, ~0.3 wide, 0.22 tall
         for k in range(7):
@@ -539,7 +533,7 @@ def _chair(b: _B, v: int):
         rr = b.u(0.3, 0.34)
         for k in range(5):
             a = 2 * np.pi * k / 5
-            end = (rr * np.cos(a), rr * np.sin(a), 0.06)
+            end = (rr * cos(a), rr * sin(a), 0.06)
             b.add("base", _rod((0, 0, 0.08), end, 0.018, n=8), (*BLACK, 1.0))
             b.add("caster", _ell((0.028, 0.014, 0.028), (end[0], end[1], 0.028), sub=1), (*BLACK, 1.0))
         b.add("column", _cyl(0.025, seat_h - 0.14, (0, 0, 0.07 + (seat_h - 0.14) / 2), n=12), (*CHROME, 1.0))
@@ -652,8 +646,8 @@ def _picture(b: _B, v: int):
     if v == 0:  # landscape: sky, land and a sun
         b.add("paint", _box((0.003, cw, ch * 0.45), (front, 0, fw + ch * 0.775)), b.col((0.55, 0.7, 0.88), 0.08))
         b.add("paint", _box((0.003, cw, ch * 0.3), (front, 0, fw + ch * 0.15)), b.pick(GREENS, 0.08))
-        b.add("paint", _cyl(ch * 0.08, 0.003, (0, 0, 0), n=16).apply_transform(
-            rotation_matrix(np.pi / 2, (0, 1, 0))).apply_translation((front, cw * b.u(-0.3, 0.3), fw + ch * 0.8)),
+        b.add("paint", _rotate(_cyl(ch * 0.08, 0.003, (0, 0, 0), n=16),
+            np.pi / 2, (0, 1, 0)).apply_translation((front, cw * b.u(-0.3, 0.3), fw + ch * 0.8)),
             b.col((0.95, 0.85, 0.3), 0.05))
     else:  # abstract blocks
         for k in range(3):
@@ -709,7 +703,7 @@ def _cushion(b: _B, v: int):
         r = b.u(0.18, 0.23)
         t = b.u(0.08, 0.12)
         a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-        pts = [np.c_[r * np.cos(a), r * np.sin(a), np.full(24, z)] for z in (-t / 2, t / 2)]
+        pts = [np.c_[r * cos(a), r * sin(a), np.full(24, z)] for z in (-t / 2, t / 2)]
         pts.append(np.array([[0, 0, t * 0.85], [0, 0, -t * 0.85]]))
         b.add("cushion", _hull(np.concatenate(pts)), fab)
     else:  # large square floor cushion with a tuft button
@@ -891,9 +885,9 @@ def _toilet(b: _B, v: int):
     b.shape("bowl", _canon_toilet_bowl(1 if v == 1 else 0), white, (sx, sy, sz), (bx, 0, 0))
     b.shape("seat", _canon_ring(0.125, 0.19, 0.025), seat_col, (sx, sy, 1.0), (bx, 0, rim))
     # lid raised and leaning back against the tank / wall
-    lid_len = min(bowl_len * 0.85, (0.84 - rim - 0.03) / np.cos(0.2))
+    lid_len = min(bowl_len * 0.85, (0.84 - rim - 0.03) / cos(0.2))
     a = np.linspace(0, 2 * np.pi, 20, endpoint=False)
-    ring = np.c_[np.zeros(20), 0.19 * sy * np.cos(a), lid_len / 2 * (1 + np.sin(a))]
+    ring = np.c_[np.zeros(20), 0.19 * sy * cos(a), lid_len / 2 * (1 + sin(a))]
     lid = _hull(np.concatenate([ring, ring + [0.02, 0, 0]]))
     _rotate(lid, -0.2, (0, 1, 0))
     lid.apply_translation((tank_d + 0.01 + (0.1 if v == 1 else 0.0) - lid.bounds[0, 0] - 0.0, 0, rim + 0.03))
@@ -909,8 +903,8 @@ def _stool(b: _B, v: int):
         pts = []
         for k in range(4):
             a = np.pi / 4 + k * np.pi / 2
-            p0 = (top_r * np.cos(a), top_r * np.sin(a), H - 0.045)
-            p1 = (bot_r * np.cos(a), bot_r * np.sin(a), 0.0)
+            p0 = (top_r * cos(a), top_r * sin(a), H - 0.045)
+            p1 = (bot_r * cos(a), bot_r * sin(a), 0.0)
             b.add("leg", _rod(p0, p1, 0.018, n=8), wood)
             f = 0.28 / H
             pts.append(np.asarray(p1) * (1 - f) + np.asarray(p0) * f)
@@ -921,7 +915,7 @@ def _stool(b: _B, v: int):
         b.add("seat", _cyl(r, 0.04, (0, 0, H - 0.02), n=24), wood)
         for k in range(3):
             a = k * 2 * np.pi / 3
-            b.add("leg", _rod((0.6 * r * np.cos(a), 0.6 * r * np.sin(a), H - 0.04), (1.05 * r * np.cos(a), 1.05 * r * np.sin(a), 0), 0.018, n=8), wood)
+            b.add("leg", _rod((0.6 * r * cos(a), 0.6 * r * sin(a), H - 0.04), (1.05 * r * cos(a), 1.05 * r * sin(a), 0), 0.018, n=8), wood)
     elif v == 2:  # square padded stool
         H, w = b.u(0.42, 0.5), b.u(0.36, 0.45)
         fab = b.pick(FABRICS)
@@ -947,7 +941,7 @@ def _towel(b: _B, v: int):
         zt = drop + 0.03
         for s in (-1, 1):
             b.add("bracket", _rod((0, s * bar_w / 2, zt), (out, s * bar_w / 2, zt), 0.012, n=8), metal)
-            b.add("wall_plate", _cyl(0.025, 0.01, (0, 0, 0), n=12).apply_transform(rotation_matrix(np.pi / 2, (0, 1, 0)))
+            b.add("wall_plate", _rotate(_cyl(0.025, 0.01, (0, 0, 0), n=12), np.pi / 2, (0, 1, 0))
                   .apply_translation((0.005, s * bar_w / 2, zt)), metal)
         b.add("bar", _rod((out, -bar_w / 2, zt), (out, bar_w / 2, zt), 0.01, n=10), metal)
         th = 0.012
@@ -1219,7 +1213,7 @@ def _seating(b: _B, v: int):
         if b.u(0, 1) < 0.5:
             r, h = b.u(0.25, 0.35), b.u(0.38, 0.45)
             a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
-            pts = np.concatenate([np.c_[r * np.cos(a), r * np.sin(a), np.full(24, z)] * [1 - 0.05 * abs(z - h / 2) / h * 2, 1 - 0.05 * abs(z - h / 2) / h * 2, 1]
+            pts = np.concatenate([np.c_[r * cos(a), r * sin(a), np.full(24, z)] * [1 - 0.05 * abs(z - h / 2) / h * 2, 1 - 0.05 * abs(z - h / 2) / h * 2, 1]
                                   for z in (0.0, 0.04, h / 2, h - 0.03)] + [np.array([[0, 0, h]])])
             b.add("pouf", _hull(pts), fab)
         else:
@@ -1294,7 +1288,7 @@ def _lamp(b: _B, v: int):
         wood = b.pick(WOODS)
         for k in range(3):
             a = k * 2 * np.pi / 3
-            b.add("leg", _rod((0.3 * np.cos(a), 0.3 * np.sin(a), 0), (0, 0, H - 0.35), 0.014, n=8), wood)
+            b.add("leg", _rod((0.3 * cos(a), 0.3 * sin(a), 0), (0, 0, H - 0.35), 0.014, n=8), wood)
         r = b.u(0.22, 0.27)
         b.add("shade", _frustum(r, r * 0.85, 0.32, (0, 0, H - 0.32), n=20), shade)
 

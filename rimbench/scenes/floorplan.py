@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from rimbench.errors import RimbenchError
+from rimbench.scenes.exact import exp, norm
 
 ROOM_TYPES = ("living_room", "kitchen", "dining_room", "bedroom", "bathroom", "office", "gym", "corridor")
 
@@ -449,8 +450,8 @@ def _inset_polygon(poly, d):
         p_prev, p, p_next = np.array(poly[i - 1]), np.array(poly[i]), np.array(poly[(i + 1) % n])
         e1 = p - p_prev
         e2 = p_next - p
-        n1 = np.array([-e1[1], e1[0]]) / np.linalg.norm(e1)  # left normal = inward for CCW
-        n2 = np.array([-e2[1], e2[0]]) / np.linalg.norm(e2)
+        n1 = np.array([-e1[1], e1[0]]) / norm(e1)  # left normal = inward for CCW
+        n2 = np.array([-e2[1], e2[0]]) / norm(e2)
         q = p + d * (n1 + n2)
         out.append((_r(q[0]), _r(q[1])))
     return tuple(out)
@@ -821,7 +822,7 @@ def _seed_rooms(rng, grid, types, rects, k: int, c: float) -> None:
             if preferred:
                 pp = np.array(preferred)
                 dp = np.sqrt(((centers[:, None, :] - pp[None, :, :]) ** 2).sum(-1)).min(1) * c
-                weight *= np.exp(-dp / 2.5)
+                weight *= exp(-dp / 2.5)
         weight /= weight.sum()
         pick = cand[int(rng.choice(len(cand), p=weight))]
         x0, y0 = int(pick[0]), int(pick[1])

@@ -36,6 +36,7 @@ import rimbench  # noqa: F401  (GL backend before mujoco users)
 from rimbench.errors import RimbenchError
 from rimbench.resources import cache_dir
 from rimbench.robots.embodiment import get_embodiment
+from rimbench.scenes import exact
 from rimbench.scenes.assets import Asset, make_asset
 from rimbench.scenes.floorplan import MATERIALS, FloorPlan, FloorPlanConfig, generate_floorplan
 from rimbench.scenes.navigability import (NavigationMesh, OccupancyGrid, navigation_mesh,
@@ -266,7 +267,7 @@ def _add_material(root: mjcf.RootElement, name: str) -> None:
 
 def _mesh(root: mjcf.RootElement, name: str, mesh) -> str:
     root.asset.add("mesh", name=name,
-                   file=mjcf.Asset(contents=mesh.export(file_type="stl"), extension=".stl"))
+                   file=mjcf.Asset(contents=exact.stl_bytes(mesh), extension=".stl"))
     return name
 
 
@@ -286,8 +287,8 @@ def _add_object(root: mjcf.RootElement, obj: PlacedObject, asset: Asset) -> Obje
                  rgba=[0.3, 0.8, 0.3, 0.3])
     corners = np.array([[x, y, z] for x in asset.bounds[:, 0] for y in asset.bounds[:, 1]
                         for z in asset.bounds[:, 2]])
-    c, s = math.cos(obj.yaw), math.sin(obj.yaw)
-    rotated = corners @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + np.asarray(obj.position)
+    rotated = exact.affine(corners, exact.rotation(obj.yaw, (0, 0, 1), (0, 0, 0)))
+    rotated = rotated + np.asarray(obj.position)
     return ObjectInstance(instance_id=obj.instance_id, category=obj.category, kind=obj.kind,
                           variant=obj.variant, room_id=obj.room_id,
                           position=tuple(float(v) for v in obj.position), yaw=float(obj.yaw),
@@ -479,7 +480,7 @@ def generate_house(seed: int, config: HouseConfig = HouseConfig()) -> House:
 
 
 # -- cache ----------------------------------------------------------------------------------
-_GENERATOR_MODULES = ("floorplan", "placement", "assets", "priors", "convex", "house")
+_GENERATOR_MODULES = ("floorplan", "placement", "assets", "priors", "convex", "exact", "house")
 
 
 @functools.cache

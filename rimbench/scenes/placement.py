@@ -64,6 +64,7 @@ from scipy import ndimage
 from rimbench.errors import RimbenchError
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.assets import make_asset, num_variants
+from rimbench.scenes.exact import dot, norm
 from rimbench.scenes.floorplan import FloorPlan, Room
 from rimbench.scenes.priors import GROUPS, PRIORS, kinds_for_room, prior
 
@@ -207,7 +208,8 @@ def _quad(lo, hi, x, y, yaw) -> np.ndarray:
     """CCW world corners of the local rectangle [lo, hi] (x, y) posed at (x, y, yaw)."""
     c, s = math.cos(yaw), math.sin(yaw)
     pts = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], float)
-    return pts @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+    # x c - y s, x s + y c written out: a BLAS product rounds differently on each CPU (exact)
+    return np.stack([pts[:, 0] * c - pts[:, 1] * s + x, pts[:, 0] * s + pts[:, 1] * c + y], axis=1)
 
 
 def _aabb(q: np.ndarray) -> tuple[float, float, float, float]:
@@ -228,8 +230,8 @@ def _sat(a: np.ndarray, b: np.ndarray, tol: float = 1e-6) -> bool:
             if ln < 1e-12:
                 continue
             ax = np.array([-e[1], e[0]]) / ln
-            pa = a @ ax
-            pb = b @ ax
+            pa = dot(a, ax)
+            pb = dot(b, ax)
             if pa.max() <= pb.min() + tol or pb.max() <= pa.min() + tol:
                 return False
     return True
@@ -383,11 +385,11 @@ def _room_segments(poly: np.ndarray, cuts_per_edge, min_len: float = 0.2):
     dirs = []
     for i in range(n):
         e = poly[(i + 1) % n] - poly[i]
-        dirs.append(e / np.linalg.norm(e))
+        dirs.append(e / norm(e))
     for i in range(n):
         p0 = poly[i]
         d = dirs[i]
-        ln = float(np.linalg.norm(poly[(i + 1) % n] - p0))
+        ln = float(norm(poly[(i + 1) % n] - p0))
         nrm = np.array([-d[1], d[0]])
         conv0 = _cross2(dirs[i - 1], d) > 0
         conv1 = _cross2(d, dirs[(i + 1) % n]) > 0
@@ -407,17 +409,17 @@ def _edge_cuts(plan: FloorPlan, room: Room, poly: np.ndarray, margin: float, lea
     cuts = [[] for _ in range(n)]
     for i in range(n):
         p0, p1 = poly[i], poly[(i + 1) % n]
-        d = (p1 - p0) / np.linalg.norm(p1 - p0)
+        d = (p1 - p0) / norm(p1 - p0)
         nrm = np.array([-d[1], d[0]])
-        ln = float(np.linalg.norm(p1 - p0))
+        ln = float(norm(p1 - p0))
         horiz = abs(d[1]) < 1e-9
         for o in plan.openings:
             if room.room_id not in o.rooms or (o.axis == "x") != horiz:
                 continue
             c = np.array(o.center, float)
-            if abs(float(np.dot(c - p0, nrm)) + h) > 1e-4:  # its centre line is h behind this face
+            if abs(float(dot(c - p0, nrm)) + h) > 1e-4:  # its centre line is h behind this face
                 continue
-            s0 = float(np.dot(c - p0, d)) - o.width / 2
+            s0 = float(dot(c - p0, d)) - o.width / 2
             if s0 + o.width < 0 or s0 > ln:
                 continue
             cuts[i].append((s0 - margin, s0 + o.width + margin))
@@ -427,10 +429,10 @@ def _edge_cuts(plan: FloorPlan, room: Room, poly: np.ndarray, margin: float, lea
                     continue
                 (lx, ly, _), (hx, hy, _) = o.leaf_center, o.leaf_half_size
                 lq = _rect_quad((lx - hx, ly - hy, lx + hx, ly + hy))
-                dist = (lq - p0) @ nrm
+                dist = dot(lq - p0, nrm)
                 if dist.min() > 0.15 or dist.max() < -1e-6:
                     continue
-                along = (lq - p0) @ d
+                along = dot(lq - p0, d)
                 if along.max() < 0 or along.min() > ln:
                     continue
                 cuts[i].append((float(along.min()) - margin, float(along.max()) + margin))
@@ -689,8 +691,8 @@ class _Placer:
     def _against(self, seg: _Seg, info: _Info, yaw: float, gap: float, mode: str, value: float):
         """Origin putting the rotated footprint's back gap off the face, positioned along."""
         q = _quad(info.lo, info.hi, 0.0, 0.0, yaw)
-        pn = q @ seg.n
-        pd = q @ seg.d
+        pn = dot(q, seg.n)
+        pd = dot(q, seg.d)
         base = seg.p0 + seg.n * (gap - pn.min())
         if mode == "centre":
             s = value - (pd.min() + pd.max()) / 2
@@ -703,7 +705,7 @@ class _Placer:
 
     def _width_along(self, info, yaw, seg):
         q = _quad(info.lo, info.hi, 0.0, 0.0, yaw)
-        pd = q @ seg.d
+        pd = dot(q, seg.d)
         return float(pd.max() - pd.min())
 
     def _tall(self, kind: str, info: _Info) -> bool:
@@ -757,15 +759,15 @@ class _Placer:
         for s in segs:
             yaw = self._yaw_of(s.n)
             q0 = _quad(info.lo, info.hi, 0.0, 0.0, yaw)
-            w = float(np.ptp(q0 @ s.d)) + extra
+            w = float(np.ptp(dot(q0, s.d))) + extra
             if s.length < w + 1e-6:
                 continue
             free = [(w / 2, s.length - w / 2)]
             if obs:
-                depth = float(np.ptp(q0 @ s.n))
+                depth = float(np.ptp(dot(q0, s.n)))
                 rel = obs_q - s.p0
-                pn = rel @ s.n
-                pd = rel @ s.d
+                pn = dot(rel, s.n)
+                pd = dot(rel, s.d)
                 reach = gap + depth + np.where(obs_f, fc, 0.0)
                 hit = (pn.max(axis=1) > 1e-6) & (pn.min(axis=1) < reach - 1e-6)
                 cuts = [(float(a) - w / 2, float(b) + w / 2) for a, b in zip(pd.min(axis=1)[hit], pd.max(axis=1)[hit])]
@@ -785,7 +787,7 @@ class _Placer:
             if s.length < w + g:
                 continue
             ydir = np.array([-math.sin(yaw), math.cos(yaw)])
-            plus_y_at_start = float(np.dot(ydir, s.d)) < 0
+            plus_y_at_start = float(dot(ydir, s.d)) < 0
             for end, ok in (("start", s.c0), ("end", s.c1)):
                 if not ok:
                     continue
@@ -943,8 +945,8 @@ class _Placer:
             yaw = self._yaw_of(s.n)
             if abs(math.remainder(yaw - near.yaw, 2 * math.pi)) > 1e-6:
                 continue
-            pd = (near.quad - s.p0) @ s.d
-            pn = (near.quad - s.p0) @ s.n
+            pd = dot(near.quad - s.p0, s.d)
+            pn = dot(near.quad - s.p0, s.n)
             if pn.min() > self.cfg.wall_gap + 0.01 or pd.max() < 0 or pd.min() > s.length:
                 continue
             w = self._width_along(info, yaw, s)
@@ -1079,13 +1081,13 @@ def _distance_to_wall(poly: np.ndarray, q: np.ndarray, n: np.ndarray) -> float:
     best = math.inf
     for i in range(len(poly)):
         a, b = poly[i], poly[(i + 1) % len(poly)]
-        if abs(float(np.dot(b - a, n))) > 1e-9:
+        if abs(float(dot(b - a, n))) > 1e-9:
             continue  # parallel to the ray
-        t = float(np.dot(a - q, n))
+        t = float(dot(a - q, n))
         if t <= 1e-6:
             continue
         lat = np.array([-n[1], n[0]])
-        la, lb, lq = float(np.dot(a, lat)), float(np.dot(b, lat)), float(np.dot(q, lat))
+        la, lb, lq = float(dot(a, lat)), float(dot(b, lat)), float(dot(q, lat))
         if min(la, lb) - 1e-9 <= lq <= max(la, lb) + 1e-9:
             best = min(best, t)
     return best
@@ -1471,7 +1473,7 @@ class _Furnisher:
         sofa_info = lounge.sofa_info
         area_centre = np.array([sofa.x, sofa.y]) + np.array([math.cos(sofa.yaw), math.sin(sofa.yaw)]) * (
             float(sofa_info.hi[0]) + tv_distance / 2)
-        half_diagonal = float(np.hypot(*(info.hi[:2] - info.lo[:2]))) / 2
+        half_diagonal = math.hypot(*(info.hi[:2] - info.lo[:2])) / 2
         sides = [1.0, -1.0] if self.rng.random() < 0.5 else [-1.0, 1.0]
         for sign in sides:
             for forward in (0.6, 0.9, 0.3, 1.2):

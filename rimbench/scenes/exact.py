@@ -1,0 +1,193 @@
+"""Geometry with the same bits on every CPU: what house content hashes are made of.
+
+Episode sets record each house's content hash, so a house must build byte for byte the same
+on any machine. Three things in numpy and trimesh do not:
+
+- BLAS: `@`, np.dot, np.linalg.norm and trimesh's apply_transform run OpenBLAS kernels
+  chosen by CPU (FMA or not, AVX-512 or not), which round differently in the last bit;
+- SIMD transcendentals: np.sin / np.cos dispatch to SVML on AVX-512 and to libm elsewhere;
+- convex hulls (qhull) of points that differ in the last bit can triangulate differently,
+  so one bit in a vertex becomes a different collision mesh file.
+
+So the house generator builds its meshes here, from IEEE operations that are correctly
+rounded (+, -, *, /, sqrt, elementwise) and scalar libm trigonometry (math.cos), never
+BLAS, and writes STL files whose normals come from the same operations.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import trimesh
+from trimesh.remesh import subdivide
+
+
+def cos(x):
+    """math.cos elementwise (np.cos dispatches to CPU-specific SIMD code)."""
+    if np.ndim(x) == 0:
+        return math.cos(float(x))
+    return np.array([math.cos(float(v)) for v in np.ravel(x)]).reshape(np.shape(x))
+
+
+def sin(x):
+    if np.ndim(x) == 0:
+        return math.sin(float(x))
+    return np.array([math.sin(float(v)) for v in np.ravel(x)]).reshape(np.shape(x))
+
+
+def exp(x):
+    return np.array([math.exp(float(v)) for v in np.ravel(x)]).reshape(np.shape(x))
+
+
+def dot(a, b):
+    """Sum over the last axis of a * b, left to right (no BLAS)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    out = a[..., 0] * b[..., 0]
+    for i in range(1, a.shape[-1]):
+        out = out + a[..., i] * b[..., i]
+    return out
+
+
+def norm(v):
+    return np.sqrt(dot(v, v))
+
+
+def affine(points, matrix) -> np.ndarray:
+    """points (n, 3) through a 4x4 affine matrix: row i is m[i,0]x + m[i,1]y + m[i,2]z + m[i,3]."""
+    p, m = np.asarray(points, float), np.asarray(matrix, float)
+    return np.stack([p[:, 0] * m[i, 0] + p[:, 1] * m[i, 1] + p[:, 2] * m[i, 2] + m[i, 3]
+                     for i in range(3)], axis=1)
+
+
+def matmul4(a, b) -> np.ndarray:
+    """Product of two 4x4 matrices, summed left to right."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.array([[float(dot(a[i], b[:, j])) for j in range(4)] for i in range(4)])
+
+
+def transformed(mesh: trimesh.Trimesh, matrix) -> trimesh.Trimesh:
+    """The mesh through an affine matrix; a mirroring matrix reverses the faces' winding, as
+    trimesh's apply_transform does, so normals still point out."""
+    m = np.asarray(matrix, float)
+    faces = np.asarray(mesh.faces)
+    det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+           + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+    if det < 0:
+        faces = faces[:, ::-1]
+    return trimesh.Trimesh(affine(mesh.vertices, m), faces.copy(), process=False)
+
+
+def rotation(angle: float, axis, point=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """4x4 rotation by `angle` about the line through `point` along `axis` (Rodrigues)."""
+    x, y, z = (float(v) for v in axis)
+    n = math.sqrt(x * x + y * y + z * z)
+    x, y, z = x / n, y / n, z / n
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    r = [[c + x * x * t, x * y * t - z * s, x * z * t + y * s],
+         [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
+         [z * x * t - y * s, z * y * t + x * s, c + z * z * t]]
+    px, py, pz = (float(v) for v in point)
+    m = np.eye(4)
+    for i in range(3):
+        m[i, :3] = r[i]
+        m[i, 3] = (px if i == 0 else py if i == 1 else pz) - (r[i][0] * px + r[i][1] * py + r[i][2] * pz)
+    return m
+
+
+def _z_to(direction) -> np.ndarray:
+    """A 4x4 rotation taking +z onto the unit vector `direction`."""
+    x, y, z = (float(v) for v in direction)
+    if z < -1.0 + 1e-12:
+        return rotation(math.pi, (1.0, 0.0, 0.0))
+    k = 1.0 / (1.0 + z)    # Rodrigues with v = z x d = (-y, x, 0), cos = z
+    m = np.eye(4)
+    m[:3, :3] = [[1.0 - x * x * k, -x * y * k, x],
+                 [-x * y * k, 1.0 - y * y * k, y],
+                 [-x, -y, z]]
+    return m
+
+
+def revolve(profile, sections: int) -> trimesh.Trimesh:
+    """The closed surface swept by a (radius, z) polyline about the z axis in `sections`
+    wedges; points on the axis (radius 0) are poles. Faces wind outward for a profile that
+    runs from the bottom pole outward and up, as trimesh's revolve expects."""
+    profile = [(float(r), float(z)) for r, z in profile]
+    cs = [(math.cos(2 * math.pi * k / sections), math.sin(2 * math.pi * k / sections))
+          for k in range(sections)]
+    vertices, rings = [], []
+    for r, z in profile:
+        start = len(vertices)
+        if r == 0.0:
+            vertices.append((0.0, 0.0, z))
+            rings.append([start] * sections)
+        else:
+            vertices.extend((r * c, r * s, z) for c, s in cs)
+            rings.append(list(range(start, start + sections)))
+    faces = []
+    for a, b in zip(rings, rings[1:]):
+        for k in range(sections):
+            k1 = (k + 1) % sections
+            for face in ((a[k], a[k1], b[k1]), (a[k], b[k1], b[k])):
+                if len(set(face)) == 3:
+                    faces.append(face)
+    mesh = trimesh.Trimesh(np.array(vertices), np.array(faces, dtype=np.int64), process=False)
+    if signed_volume(mesh) < 0:
+        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[:, ::-1].copy(), process=False)
+    return mesh
+
+
+def cylinder(radius: float, height: float, sections: int) -> trimesh.Trimesh:
+    """Along z, centred on the origin."""
+    h = float(height) / 2
+    return revolve([(0.0, -h), (radius, -h), (radius, h), (0.0, h)], sections)
+
+
+def rod(p0, p1, radius: float, sections: int) -> trimesh.Trimesh:
+    """A cylinder whose axis runs from p0 to p1."""
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    length = float(norm(d))
+    m = _z_to(d / length)
+    m[:3, 3] = (p0 + p1) / 2
+    return transformed(cylinder(radius, length, sections), m)
+
+
+def icosphere(subdivisions: int) -> trimesh.Trimesh:
+    """The unit icosphere: trimesh's icosahedron subdivided, each level pushed onto the sphere
+    with elementwise square roots."""
+    ico = trimesh.creation.icosahedron()
+    v, f = np.asarray(ico.vertices, float), np.asarray(ico.faces)
+    v = v / norm(v)[:, None]
+    for _ in range(subdivisions):
+        v, f = subdivide(v, f)
+        v = v / norm(v)[:, None]
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def signed_volume(mesh: trimesh.Trimesh) -> float:
+    """Volume by the divergence theorem, summed in a fixed order (sign = winding)."""
+    t = np.asarray(mesh.vertices, float)[np.asarray(mesh.faces)]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    return float(math.fsum(dot(a, _cross(b, c))) / 6.0)
+
+
+def _cross(a, b) -> np.ndarray:
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+                     a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
+def stl_bytes(mesh: trimesh.Trimesh) -> bytes:
+    """Binary STL of the mesh: float32 vertices, each face's unit normal from the same
+    vertices by elementwise arithmetic (zero for a degenerate face)."""
+    t = np.asarray(mesh.vertices, float)[np.asarray(mesh.faces)]
+    n = _cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    length = norm(n)
+    n = np.where(length[:, None] > 0, n / np.where(length > 0, length, 1.0)[:, None], 0.0)
+    record = np.dtype([("normal", "<f4", 3), ("vertices", "<f4", (3, 3)), ("attribute", "<u2")])
+    out = np.zeros(len(t), dtype=record)
+    out["normal"], out["vertices"] = n, t
+    return b"\0" * 80 + struct.pack("<I", len(t)) + out.tobytes()
