@@ -132,7 +132,8 @@ def _pillow(ext, c=(0.0, 0.0, 0.0), edge=0.3, n=9) -> trimesh.Trimesh:
 
 
 def _revolve(profile, n=24) -> trimesh.Trimesh:
-    return revolve(profile, n)
+    m = revolve(profile, n)
+    return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=False)
 
 
 def _frustum(r0, r1, h, c=(0.0, 0.0, 0.0), n=20) -> trimesh.Trimesh:

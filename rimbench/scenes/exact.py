@@ -72,9 +72,7 @@ def transformed(mesh: trimesh.Trimesh, matrix) -> trimesh.Trimesh:
     trimesh's apply_transform does, so normals still point out."""
     m = np.asarray(matrix, float)
     faces = np.asarray(mesh.faces)
-    det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1]) - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-           + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
-    if det < 0:
+    if _det3(m[:3, :3].tolist()) < 0:
         faces = faces[:, ::-1]
     return trimesh.Trimesh(affine(mesh.vertices, m), faces.copy(), process=False)
 
@@ -97,16 +95,38 @@ def rotation(angle: float, axis, point=(0.0, 0.0, 0.0)) -> np.ndarray:
     return m
 
 
+def _svd_frame(x) -> list[list[float]]:
+    """The U of LAPACK's SVD of the column vector x (dgesdd: one Householder reflection,
+    signed so that U[:, 0] = x / |x|), its last column flipped to make det(U) = +1."""
+    alpha, x1, x2 = (float(v) for v in x)
+    xnorm = math.hypot(x1, x2)
+    if xnorm == 0.0:
+        u, beta = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], alpha
+    else:
+        beta = -math.copysign(math.hypot(alpha, xnorm), alpha)
+        tau, scale = (beta - alpha) / beta, 1.0 / (alpha - beta)
+        v = (1.0, x1 * scale, x2 * scale)
+        u = [[(1.0 if i == j else 0.0) - tau * v[i] * v[j] for j in range(3)] for i in range(3)]
+    for row in u:
+        row[0] *= math.copysign(1.0, beta)
+    if _det3(u) < 0:
+        for row in u:
+            row[2] = -row[2]
+    return u
+
+
+def _det3(m) -> float:
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
 def _z_to(direction) -> np.ndarray:
-    """A 4x4 rotation taking +z onto the unit vector `direction`."""
-    x, y, z = (float(v) for v in direction)
-    if z < -1.0 + 1e-12:
-        return rotation(math.pi, (1.0, 0.0, 0.0))
-    k = 1.0 / (1.0 + z)    # Rodrigues with v = z x d = (-y, x, 0), cos = z
+    """A 4x4 rotation taking +z onto `direction`: the one trimesh's align_vectors gives
+    (U_d U_z^T from two SVDs), so rods keep the orientation about their axis they had when
+    trimesh built them, computed without LAPACK's CPU-chosen BLAS calls."""
+    b, a = _svd_frame(direction), _svd_frame((0.0, 0.0, 1.0))
     m = np.eye(4)
-    m[:3, :3] = [[1.0 - x * x * k, -x * y * k, x],
-                 [-x * y * k, 1.0 - y * y * k, y],
-                 [-x, -y, z]]
+    m[:3, :3] = [[sum(b[i][k] * a[j][k] for k in range(3)) for j in range(3)] for i in range(3)]
     return m
 
 
@@ -150,8 +170,8 @@ def rod(p0, p1, radius: float, sections: int) -> trimesh.Trimesh:
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     d = p1 - p0
     length = float(norm(d))
-    m = _z_to(d / length)
-    m[:3, 3] = (p0 + p1) / 2
+    m = _z_to(d)
+    m[:3, 3] = p0 + d * 0.5
     return transformed(cylinder(radius, length, sections), m)
 
 
