@@ -37,7 +37,7 @@ from rimbench.scenes.canonical import shipped
 from rimbench.scenes.categories import MP3D_CATEGORIES
 from rimbench.scenes.convex import BuildTarget, DecompositionParams, convex_parts
 from rimbench.scenes.exact import (affine, cos, cylinder, icosphere, matmul4, revolve, rod, rotation,
-                                   sin, transformed)
+                                   signed_volume, sin, transformed)
 
 RGBA = tuple[float, float, float, float]
 
@@ -133,7 +133,10 @@ def _pillow(ext, c=(0.0, 0.0, 0.0), edge=0.3, n=9) -> trimesh.Trimesh:
 
 def _revolve(profile, n=24) -> trimesh.Trimesh:
     m = revolve(profile, n)
-    return trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=False)
+    m = trimesh.Trimesh(np.round(m.vertices, 7), m.faces, process=True)
+    if signed_volume(m) < 0:
+        m.invert()
+    return m
 
 
 def _frustum(r0, r1, h, c=(0.0, 0.0, 0.0), n=20) -> trimesh.Trimesh:

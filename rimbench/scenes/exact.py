@@ -130,49 +130,39 @@ def _z_to(direction) -> np.ndarray:
     return m
 
 
-def revolve(profile, sections: int) -> trimesh.Trimesh:
-    """The closed surface swept by a (radius, z) polyline about the z axis in `sections`
-    wedges; points on the axis (radius 0) are poles. Faces wind outward for a profile that
-    runs from the bottom pole outward and up, as trimesh's revolve expects."""
-    profile = [(float(r), float(z)) for r, z in profile]
-    cs = [(math.cos(2 * math.pi * k / sections), math.sin(2 * math.pi * k / sections))
-          for k in range(sections)]
-    vertices, rings = [], []
-    for r, z in profile:
-        start = len(vertices)
-        if r == 0.0:
-            vertices.append((0.0, 0.0, z))
-            rings.append([start] * sections)
-        else:
-            vertices.extend((r * c, r * s, z) for c, s in cs)
-            rings.append(list(range(start, start + sections)))
-    faces = []
-    for a, b in zip(rings, rings[1:]):
-        for k in range(sections):
-            k1 = (k + 1) % sections
-            for face in ((a[k], a[k1], b[k1]), (a[k], b[k1], b[k])):
-                if len(set(face)) == 3:
-                    faces.append(face)
-    mesh = trimesh.Trimesh(np.array(vertices), np.array(faces, dtype=np.int64), process=False)
-    if signed_volume(mesh) < 0:
-        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces[:, ::-1].copy(), process=False)
-    return mesh
+def revolve(profile, sections: int, transform=None, process: bool = True) -> trimesh.Trimesh:
+    """trimesh.creation.revolve of a (radius, z) polyline about the z axis, then the affine
+    `transform`: trimesh's faces and vertex layout (slice k, profile point j), with the
+    vertices (cos(k 2pi/n) r_j, sin(k 2pi/n) r_j, z_j) recomputed in scalar arithmetic, so
+    that parts keep the triangulation they always had (ray casts through edges depend on it)."""
+    profile = np.asarray(profile, dtype=float)
+    layout = trimesh.creation.revolve(profile, sections=sections, process=False)
+    step = (2 * math.pi) / sections           # np.linspace's step, as trimesh spaces the slices
+    ring = [(math.cos(k * step), math.sin(k * step)) for k in range(sections)]
+    vertices = np.array([(c * r, s * r, z) for c, s in ring for r, z in profile.tolist()])
+    if vertices.shape != layout.vertices.shape or not np.allclose(vertices, layout.vertices, atol=1e-9):
+        raise AssertionError("trimesh's revolve changed its vertex layout")
+    faces = np.asarray(layout.faces)
+    if transform is not None:
+        vertices = affine(vertices, transform)
+        if _det3(np.asarray(transform, float)[:3, :3].tolist()) < 0:
+            faces = faces[:, ::-1]
+    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces), process=process)
 
 
-def cylinder(radius: float, height: float, sections: int) -> trimesh.Trimesh:
-    """Along z, centred on the origin."""
-    h = float(height) / 2
-    return revolve([(0.0, -h), (radius, -h), (radius, h), (0.0, h)], sections)
+def cylinder(radius: float, height: float, sections: int, transform=None) -> trimesh.Trimesh:
+    """trimesh.creation.cylinder: along z, centred on the origin, then `transform`."""
+    half = abs(float(height)) / 2.0
+    return revolve([[0, -half], [radius, -half], [radius, half], [0, half]], sections, transform)
 
 
 def rod(p0, p1, radius: float, sections: int) -> trimesh.Trimesh:
-    """A cylinder whose axis runs from p0 to p1."""
+    """trimesh.creation.cylinder(segment=[p0, p1]): a cylinder whose axis runs from p0 to p1."""
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     d = p1 - p0
-    length = float(norm(d))
     m = _z_to(d)
     m[:3, 3] = p0 + d * 0.5
-    return transformed(cylinder(radius, length, sections), m)
+    return cylinder(radius, float(norm(d)), sections, m)
 
 
 def icosphere(subdivisions: int) -> trimesh.Trimesh:
