@@ -4,11 +4,7 @@ A library release that changes a house (manifold3d 4.0 did, before the canonical
 were shipped) makes every committed episode set, result and checkpoint unusable; this
 fails CI on such a machine, naming the installed versions. A fixed sample of houses from
 each set, built from their seeds with a fresh cache; tools/check_drift.py checks them all.
-
-Known problem (docs/benchmark.md, "Known problem: the CPU changes the houses"): house bytes
-depend on OpenBLAS's CPU-chosen kernels, and the committed hashes were made with AVX-512
-ones. On a CPU without AVX-512 a mismatch is therefore expected, not a library drift, and
-is reported as xfail until the generator is made CPU-independent; with AVX-512 it fails.
+Houses are the same on every CPU (tests/scenes/test_exact.py), so this fails on any machine.
 """
 
 import numpy as np
@@ -19,13 +15,6 @@ from rimbench.scenes import canonical, convex
 from rimbench.tasks import episodes
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.episodes import check_episode_set
-
-
-def cpu_has_avx512() -> bool:
-    try:
-        return " avx512f" in open("/proc/cpuinfo").read()
-    except OSError:
-        return True      # not Linux: no known reason for a mismatch, so it fails
 
 
 SAMPLE = {("objectnav-tiago", "val"): "rimbench-v1/house_000003",
@@ -41,9 +30,6 @@ def test_committed_episodes_match_the_houses_built_here(benchmark, split, tmp_pa
     monkeypatch.setenv("RIMBENCH_CACHE", str(tmp_path / "cache"))
     convex.clear_memory_cache()
     problems = check_episode_set(get_benchmark(benchmark), split, scenes=[SAMPLE[benchmark, split]])
-    if problems and not cpu_has_avx512():
-        pytest.xfail("this CPU has no AVX-512: its BLAS kernels build other house bytes than the "
-                     "committed hashes (docs/benchmark.md, known problem): " + problems[0])
     assert not problems, (f"{benchmark}/{split}: the houses built with {library_versions()} are "
                           f"not the ones its episodes were made for:\n" + "\n".join(problems[:10]))
 
