@@ -5,13 +5,16 @@ on any machine. Three things in numpy and trimesh do not:
 
 - BLAS: `@`, np.dot, np.linalg.norm and trimesh's apply_transform run OpenBLAS kernels
   chosen by CPU (FMA or not, AVX-512 or not), which round differently in the last bit;
-- SIMD transcendentals: np.sin / np.cos dispatch to SVML on AVX-512 and to libm elsewhere;
+- SIMD transcendentals: np.sin, np.cos and np.exp may run CPU-specific vector code;
 - convex hulls (qhull) of points that differ in the last bit can triangulate differently,
   so one bit in a vertex becomes a different collision mesh file.
 
 So the house generator builds its meshes here, from IEEE operations that are correctly
-rounded (+, -, *, /, sqrt, elementwise) and scalar libm trigonometry (math.cos), never
-BLAS, and writes STL files whose normals come from the same operations.
+rounded (+, -, *, /, sqrt, elementwise) and scalar libm functions (math.cos), never BLAS,
+keeping trimesh's own triangulations, and writes STL files whose normals come from the same
+operations. What is not checked: a libm other than glibc's (macOS, Windows), or glibc on a
+CPU without FMA, may round an occasional sin/cos differently; `rimbench episodes check`
+would then report that house's content hash.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import struct
 import numpy as np
 import trimesh
 from trimesh.remesh import subdivide
+
+from rimbench.errors import RimbenchError
 
 
 def cos(x):
@@ -38,6 +43,7 @@ def sin(x):
 
 
 def exp(x):
+    """math.exp elementwise."""
     return np.array([math.exp(float(v)) for v in np.ravel(x)]).reshape(np.shape(x))
 
 
@@ -130,7 +136,7 @@ def _z_to(direction) -> np.ndarray:
     return m
 
 
-def revolve(profile, sections: int, transform=None, process: bool = True) -> trimesh.Trimesh:
+def revolve(profile, sections: int, transform=None) -> trimesh.Trimesh:
     """trimesh.creation.revolve of a (radius, z) polyline about the z axis, then the affine
     `transform`: trimesh's faces and vertex layout (slice k, profile point j), with the
     vertices (cos(k 2pi/n) r_j, sin(k 2pi/n) r_j, z_j) recomputed in scalar arithmetic, so
@@ -141,13 +147,14 @@ def revolve(profile, sections: int, transform=None, process: bool = True) -> tri
     ring = [(math.cos(k * step), math.sin(k * step)) for k in range(sections)]
     vertices = np.array([(c * r, s * r, z) for c, s in ring for r, z in profile.tolist()])
     if vertices.shape != layout.vertices.shape or not np.allclose(vertices, layout.vertices, atol=1e-9):
-        raise AssertionError("trimesh's revolve changed its vertex layout")
+        raise RimbenchError(f"trimesh {trimesh.__version__}: revolve lays out its vertices in "
+                            f"another order than rimbench.scenes.exact expects")
     faces = np.asarray(layout.faces)
     if transform is not None:
         vertices = affine(vertices, transform)
         if _det3(np.asarray(transform, float)[:3, :3].tolist()) < 0:
             faces = faces[:, ::-1]
-    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces), process=process)
+    return trimesh.Trimesh(vertices, np.ascontiguousarray(faces))   # merged, as trimesh's are
 
 
 def cylinder(radius: float, height: float, sections: int, transform=None) -> trimesh.Trimesh:
