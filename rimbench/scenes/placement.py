@@ -208,7 +208,7 @@ def _quad(lo, hi, x, y, yaw) -> np.ndarray:
     """CCW world corners of the local rectangle [lo, hi] (x, y) posed at (x, y, yaw)."""
     c, s = math.cos(yaw), math.sin(yaw)
     pts = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]], float)
-    # x c - y s, x s + y c written out: a BLAS product rounds differently on each CPU (exact)
+    # x c - y s, x s + y c written out: a BLAS product would round differently on other CPUs
     return np.stack([pts[:, 0] * c - pts[:, 1] * s + x, pts[:, 0] * s + pts[:, 1] * c + y], axis=1)
 
 
