@@ -99,8 +99,13 @@ def main() -> int:
     parser.add_argument("--record", action="store_true")
     parser.add_argument("--why", default="", help="one line: why the file was written again")
     args = parser.parse_args()
-    (old_bytes, old_name), (new_bytes, new_name) = read(args.old), read(args.new)
-    old, new = (json.loads(gzip.decompress(b)) for b in (old_bytes, new_bytes))
+    try:
+        (old_bytes, old_name), (new_bytes, new_name) = read(args.old), read(args.new)
+        old, new = (json.loads(gzip.decompress(b)) for b in (old_bytes, new_bytes))
+    except (OSError, ValueError, subprocess.CalledProcessError) as exc:
+        print(f"episode_equivalence: cannot read {args.old} and {args.new} as gzipped episode "
+              f"sets ({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
     problems, counts = differences(old, new)
     print(f"{old_name} -> {new_name}: {json.dumps(counts)}")
     if problems:

@@ -93,11 +93,11 @@ def rotation(angle: float, axis, point=(0.0, 0.0, 0.0)) -> np.ndarray:
     r = [[c + x * x * t, x * y * t - z * s, x * z * t + y * s],
          [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
          [z * x * t - y * s, z * y * t + x * s, c + z * z * t]]
-    px, py, pz = (float(v) for v in point)
+    p = [float(v) for v in point]
     m = np.eye(4)
     for i in range(3):
         m[i, :3] = r[i]
-        m[i, 3] = (px if i == 0 else py if i == 1 else pz) - (r[i][0] * px + r[i][1] * py + r[i][2] * pz)
+        m[i, 3] = p[i] - (r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2])
     return m
 
 
@@ -126,11 +126,14 @@ def _det3(m) -> float:
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
 
 
+_Z_FRAME = _svd_frame((0.0, 0.0, 1.0))
+
+
 def _z_to(direction) -> np.ndarray:
     """A 4x4 rotation taking +z onto `direction`: the one trimesh's align_vectors gives
     (U_d U_z^T from two SVDs), so rods keep the orientation about their axis they had when
     trimesh built them, computed without LAPACK's CPU-chosen BLAS calls."""
-    b, a = _svd_frame(direction), _svd_frame((0.0, 0.0, 1.0))
+    b, a = _svd_frame(direction), _Z_FRAME
     m = np.eye(4)
     m[:3, :3] = [[sum(b[i][k] * a[j][k] for k in range(3)) for j in range(3)] for i in range(3)]
     return m

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rimbench.errors import RimbenchError
-from rimbench.tasks.equivalence import episode_set_identity
+from rimbench.tasks.equivalence import same_recorded
 from rimbench.tasks.metrics import headline_measures
 from rimbench.tasks.results import EPISODES_FILE, RUN_FILE, read_episode_results, read_json
 
@@ -74,9 +74,7 @@ def compare(side_a: list[str | Path], side_b: list[str | Path], n_boot: int = 20
     for directory, (info, _) in rest:
         for field in SAME:
             a, b = info.get(field), first_info.get(field)
-            if field == "episode_set_hash":
-                a, b = episode_set_identity(a), episode_set_identity(b)
-            if a != b:
+            if not same_recorded(field, a, b):
                 raise RimbenchError(f"cannot compare {first_dir} with {directory}: different "
                                     f"{field} ({str(first_info.get(field))[:12]} vs "
                                     f"{str(info.get(field))[:12]})")

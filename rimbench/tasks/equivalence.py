@@ -44,3 +44,12 @@ def episode_set_identity(sha256: str | None) -> str | None:
         seen.add(sha256)
         sha256 = _replaced_by()[sha256]
     return sha256
+
+
+def same_recorded(field: str, a, b) -> bool:
+    """Whether two run records agree on `field`; episode-file sha256s agree when they name
+    the same episodes."""
+    if field == "episode_set_hash":
+        return episode_set_identity(a) == episode_set_identity(b)
+    return a == b
+

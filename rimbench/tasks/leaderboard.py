@@ -27,7 +27,7 @@ from rimbench.io import atomic_write_text, check_writable
 from rimbench.policies.registry import model_kinds
 from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.benchmark import recorded_camera
-from rimbench.tasks.equivalence import episode_set_identity
+from rimbench.tasks.equivalence import same_recorded
 from rimbench.tasks.metrics import headline_measures
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
                                     read_json)
@@ -102,9 +102,7 @@ def _check_comparable(entries: list[tuple[Path, dict]]) -> None:
             a, b = first.get(field), summary.get(field)
             if field == "task" and (a is None or b is None):
                 continue
-            if field == "episode_set_hash":
-                a, b = episode_set_identity(a), episode_set_identity(b)
-            if a != b:
+            if not same_recorded(field, a, b):
                 raise RimbenchError(f"cannot rank {first_dir} with {directory}: different {what} "
                                     f"({_short(field, a)} vs {_short(field, b)})")
 

@@ -20,7 +20,7 @@ from rimbench.io import atomic_write_text, file_sha256
 from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.benchmark import Benchmark, recorded_camera
 from rimbench.tasks.episodes import EpisodeSet
-from rimbench.tasks.equivalence import episode_set_identity
+from rimbench.tasks.equivalence import same_recorded
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, jsonable, read_json, safe_name,
                                     timestamp)
 
@@ -111,9 +111,8 @@ def record_policy(out: Path, run_info: dict, old_info: dict | None, agent) -> di
 def check_identity(out: Path, old: dict, new: dict, fields) -> None:
     for field in fields:
         a, b = jsonable(old.get(field)), jsonable(new.get(field))
-        if field == "episode_set_hash":   # a file rewritten with the same episodes resumes
-            a, b = episode_set_identity(a), episode_set_identity(b)
-        if a != b:
+        # a file rewritten with the same episodes resumes (tasks/episodes/equivalent.json)
+        if not same_recorded(field, a, b):
             raise _identity_error(out, field, old.get(field), new.get(field))
 
 
