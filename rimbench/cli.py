@@ -321,6 +321,13 @@ def episodes_check(benchmark_name, split, houses, full):
               help="rim/gru/episodic: draw each move from the policy's distribution (as Habitat-web's "
                    "evaluation does; stop stays the argmax's; seeded per episode), or take the argmax "
                    "(the paper's). Default: what the checkpoint recommends, else argmax")
+@click.option("--sample-stop/--argmax-stop", default=None,
+              help="with --sample: draw the stop too wherever it is allowed (with a stop gate: "
+                   "while the detector sees the goal), or take it only as the argmax. Default: "
+                   "what the checkpoint recommends, else argmax")
+@click.option("--no-reversal/--allow-reversal", default=None,
+              help="rim/gru/episodic: never undo a turn (the opposite turn waits for a forward "
+                   "move), or allow it (the paper's). Default: what the checkpoint recommends, else allow")
 @click.option("--oracle-stop", is_flag=True,
               help="diagnostic: withhold the policy's own stop and stop for it the first step "
                    "within the success region (rim, gru, episodic, random)")
@@ -335,7 +342,7 @@ def episodes_check(benchmark_name, split, houses, full):
 def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard,
         policy_in_workers, seed, out,
         episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample,
-        oracle_stop, camera_mismatch, base, camera):
+        sample_stop, no_reversal, oracle_stop, camera_mismatch, base, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -346,7 +353,9 @@ def run(policy, benchmark_name, split, episode_count, workers, backend, address,
     resolve_camera_options(benchmark.camera, camera)   # a bad option is refused here, by its name
     policy_kwargs = {k: v for k, v in (("checkpoint", checkpoint), ("lidar_guard", lidar_guard),
                                        ("stop_threshold", stop_threshold),
-                                       ("stop_gate", stop_gate), ("sample", sample)) if v is not None}
+                                       ("stop_gate", stop_gate), ("sample", sample),
+                                       ("sample_stop", sample_stop), ("no_reversal", no_reversal))
+                   if v is not None}
     summary = evaluate(policy, benchmark=benchmark, split=split, episodes=episode_count,
                        workers=workers if workers is not None or backend == "ray" else 1,
                        camera=camera or None, seed=seed, out=out,
@@ -580,6 +589,10 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--blind", type=click.Choice(["keep", "mask", "drop"]), default="keep", show_default=True,
               help="explore demos that walk to a goal their camera never showed (a blind "
                    "handover): keep them, mask their action loss from the handover on, or drop them")
+@click.option("--prev-action", "prev_action_source", type=click.Choice(["executed", "intended"]),
+              default="executed", show_default=True,
+              help="the previous-action input of the expert's demos: the action that ran (the "
+                   "paper's), or the expert's label, undoing DART's perturbations")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 @click.option("--export", type=click.Path(dir_okay=False), default=None,
@@ -593,7 +606,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
               help="episodes per batch per process (under torchrun the global batch is processes x batch)")
 @click.option("--export-inference", default=None, metavar="RULES",
               help="with --export: the inference rules the export recommends to `run`, e.g. "
-                   "'sample,stop_gate=0.5' (rules: sample, stop_gate, stop_threshold, lidar_guard)")
+                   "'sample,stop_gate=0.5' (rules: sample, sample_stop, no_reversal, stop_gate, "
+                   "stop_threshold, lidar_guard)")
 @click.option("--finetune", "finetune_from", type=click.Path(dir_okay=False), default=None,
               metavar="CKPT",
               help="fine-tune this checkpoint (its model and config) on --demos: a demo folder "
@@ -607,8 +621,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
                   no_agent_pose, goal_film, goal_detector, detector_source, aux, no_prev_action, goal_swap,
-                  blind, seed, threads, device, precision, batch, export, export_inference,
-                  finetune_from, iterations, lr, freeze):
+                  blind, prev_action_source, seed, threads, device, precision, batch, export,
+                  export_inference, finetune_from, iterations, lr, freeze):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs), or
     fine-tune a checkpoint on a few demos or robot recordings (--finetune)."""
     from rimbench.training.trainer import train
@@ -654,7 +668,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model.update(goal_detector=True, detector_source=detector_source)
     if goal_swap < 0:
         raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
-    overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind}
+    overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind, "prev_action": prev_action_source}
     if epochs is not None:
         overrides["epochs"] = epochs
     if batch is not None:
@@ -722,9 +736,9 @@ def parse_inference_rules(text: str) -> dict:
     for item in filter(None, (t.strip() for t in text.split(","))):
         name, _, value = item.partition("=")
         name = name.strip().replace("-", "_")
-        if name == "sample":
+        if name in ("sample", "sample_stop", "no_reversal"):
             if value and value.lower() not in ("true", "false"):
-                raise RimbenchError(f"--export-inference {item!r}: sample takes no value (or true/false)")
+                raise RimbenchError(f"--export-inference {item!r}: {name} takes no value (or true/false)")
             rules[name] = value.lower() != "false"
         elif name in ("stop_gate", "stop_threshold", "lidar_guard"):
             try:
@@ -733,7 +747,7 @@ def parse_inference_rules(text: str) -> dict:
                 raise RimbenchError(f"--export-inference {item!r}: {name} needs a number") from None
         else:
             raise RimbenchError(f"--export-inference {item!r}: unknown rule {name!r} (sample, "
-                                f"stop_gate, stop_threshold, lidar_guard)")
+                                f"sample_stop, no_reversal, stop_gate, stop_threshold, lidar_guard)")
     return rules
 
 

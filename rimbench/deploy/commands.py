@@ -63,6 +63,8 @@ def export(policy, fmt, out, benchmark, checkpoint):
     check_writable(out, kind="file", what="--out")
     meta = export_policy(policy, out, benchmark, checkpoint, fmt)
     rules = [r for r, on in (("sampled moves", meta["sample"]),
+                             ("sampled stop", meta["sample"] and meta["sample_stop"]),
+                             ("no turn undone", meta["no_reversal"]),
                              (f"stop gate {meta['stop_gate']:g}", meta["stop_gate"]),
                              (f"stop threshold {meta['stop_threshold']:g}", meta["stop_threshold"])) if on]
     click.echo(f"wrote {out} ({policy} from {meta['checkpoint']}, memory "

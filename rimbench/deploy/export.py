@@ -42,7 +42,7 @@ from rimbench.tasks.benchmark import get_benchmark
 FORMATS = ("torchscript",)
 EXPORTABLE = ("rim", "gru")
 EXTRA_FILE = "rimbench.json"
-EXPORT_VERSION = "rimbench-export-2"   # 2: the goal output and the inference rules
+EXPORT_VERSION = "rimbench-export-3"   # 2: the goal output and the inference rules; 3: sample_stop, no_reversal
 
 
 class PolicyStep(nn.Module):
@@ -117,10 +117,11 @@ def export_metadata(policy, contract: Contract, memory: torch.Tensor) -> dict:
         "none_action": int(policy.model.config.num_actions),
         "lidar_guard_m": float(policy.guard.range_m) if policy.guard is not None else 0.0,
         # what the evaluated policy does with the outputs (rimbench.policies.learned): moves
-        # drawn from the logits, a stop only while goal >= stop_gate and its softmax mass
-        # >= stop_threshold (0: off)
-        "sample": policy.sample, "stop_gate": policy.stop_gate,
-        "stop_threshold": policy.stop_threshold,
+        # drawn from the logits (the stop too with sample_stop), a stop only while goal >=
+        # stop_gate and its softmax mass >= stop_threshold (0: off), no turn undone before a
+        # forward move with no_reversal
+        "sample": policy.sample, "sample_stop": policy.sample_stop, "stop_gate": policy.stop_gate,
+        "stop_threshold": policy.stop_threshold, "no_reversal": policy.no_reversal,
         "robot_radius": float(contract.robot_radius),
         "lidar_angles": list(contract.lidar_angles),
         # the blocked-move rule: a move or turn that achieved under half of its command

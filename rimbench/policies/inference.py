@@ -16,6 +16,7 @@ from rimbench.tasks.actions import Action
 
 # Actions that move or turn the base: the only ones that can "collide" (be blocked).
 POSE_ACTIONS = (Action.MOVE_FORWARD, Action.TURN_LEFT, Action.TURN_RIGHT)
+OPPOSITE_TURN = {int(Action.TURN_LEFT): int(Action.TURN_RIGHT), int(Action.TURN_RIGHT): int(Action.TURN_LEFT)}
 
 
 def masked_argmax(logits, blocked: set[int] | Sequence[set[int]] = frozenset()):
@@ -67,6 +68,16 @@ class CollisionMask:
         if cm.record_pose(i, before, after):   # True: collision -> choose again, same logits
             a = cm.choose(i, logits)
 
+    With `sample_stop` a sampling slot draws the stop like any other action whenever the
+    stop is allowed (the caller withholds it while a stop gate is closed); without it the
+    stop is taken only where it is the argmax.
+
+    With `no_reversal` a turn is never undone: after a turn the opposite turn is masked too,
+    until the base next moves forward. Why: DART's corrections teach "after a turn, turn
+    back" (in the objectnav-tiago demos 11% of labels reverse a perturbed turn), and a
+    sampled policy then spends a fifth of its steps swinging left and right on the spot,
+    where the expert does on 2% (docs/finding-objects.md, "Turns undone").
+
     Blocked means the move or turn achieved under half of what it was commanded
     (`blocked_move`, from the gps/compass before and after it): on the teleported base a
     move either covers forward_step or leaves the pose unchanged, so this is the paper's
@@ -76,11 +87,14 @@ class CollisionMask:
     """
 
     def __init__(self, num_envs: int = 1, forward_step: float = 0.25,
-                 turn_angle_deg: float = 30.0):
+                 turn_angle_deg: float = 30.0, no_reversal: bool = False,
+                 sample_stop: bool = False):
         self.forward_step, self.turn_angle_deg = float(forward_step), float(turn_angle_deg)
+        self.no_reversal, self.sample_stop = bool(no_reversal), bool(sample_stop)
         self.blocked: list[set[int]] = [set() for _ in range(num_envs)]
         self.last_action: list[int | None] = [None] * num_envs
         self.rngs: list[np.random.Generator | None] = [None] * num_envs
+        self.turned: list[int | None] = [None] * num_envs   # the last turn since a forward move
 
     def grow(self, num_envs: int) -> None:
         """Add slots up to `num_envs` (nothing blocked, no last action, argmax)."""
@@ -88,19 +102,25 @@ class CollisionMask:
             self.blocked.append(set())
             self.last_action.append(None)
             self.rngs.append(None)
+            self.turned.append(None)
 
     def reset(self, index: int | None = None) -> None:
         for i in (range(len(self.blocked)) if index is None else [index]):
             self.blocked[i] = set()
             self.last_action[i] = None
+            self.turned[i] = None
 
     def choose(self, index: int, logits, also: frozenset[int] = frozenset()) -> int:
         """The best (or a sampled) action not blocked nor in `also`, remembered as the slot's
         last action."""
         rng = self.rngs[index]
         blocked = self.blocked[index] | also
+        if self.no_reversal and self.turned[index] is not None:
+            blocked = blocked | {OPPOSITE_TURN[self.turned[index]]}
         a = masked_argmax(logits, blocked)
-        if rng is not None and a != Action.STOP:
+        if rng is not None and self.sample_stop:
+            a = masked_sample(logits, blocked, rng)
+        elif rng is not None and a != Action.STOP:
             # stop stays the argmax's call: drawn, its few percent a step would end most
             # episodes within 50 steps (measured: median 35) before the goal is in view
             a = masked_sample(logits, blocked | {int(Action.STOP)}, rng)
@@ -115,6 +135,7 @@ class CollisionMask:
             return True
         if a in POSE_ACTIONS:
             self.blocked[index].clear()
+            self.turned[index] = int(a) if int(a) in OPPOSITE_TURN else None
         return False
 
     def record_pose(self, index: int, before, after) -> bool:

@@ -20,7 +20,11 @@ goal, previous action and step index, take the best action the rules allow
   allow, stop excluded) instead of taking the argmax, close to Habitat-web's and PIRLNav's
   behaviour-cloning evaluation (`act(..., deterministic=False)`), which samples stop too; a
   stop is taken only where it is the argmax. Each episode draws from its own generator
-  seeded with the episode's policy seed, so a run stays reproducible.
+  seeded with the episode's policy seed, so a run stays reproducible;
+- `sample_stop=True` (with `sample`) draws the stop too, wherever it is allowed: with a
+  stop gate, only while the detector sees the goal;
+- `no_reversal=True` never undoes a turn: after a turn the opposite one is not taken until
+  the base has moved forward (`CollisionMask`).
 
 A checkpoint may recommend its inference rules (`extra["inference"]`, written by
 `set_inference_defaults`, e.g. {"sample": true, "stop_gate": 0.5} for the recipe it was
@@ -59,7 +63,8 @@ def shipped_checkpoint(name: str, benchmark: str = ""):
 
 # The inference rules a caller or a checkpoint may set, with their built-in defaults (the
 # paper's: plain argmax, own stop, the real-robot lidar guard at 0.5 m).
-INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "sample": False}
+INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "sample": False,
+                      "sample_stop": False, "no_reversal": False}
 
 
 def set_inference_defaults(path, **rules) -> None:
@@ -126,7 +131,8 @@ class LearnedPolicy(Policy):
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float | None = None, own_stop: bool = True,
                  stop_threshold: float | None = None, stop_gate: float | None = None,
-                 sample: bool | None = None):
+                 sample: bool | None = None, sample_stop: bool | None = None,
+                 no_reversal: bool | None = None):
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
@@ -134,12 +140,16 @@ class LearnedPolicy(Policy):
         torch.set_num_threads(self.threads)
         self._load(context, checkpoint, encoder)
         rules = self._inference_rules(lidar_guard=lidar_guard, stop_threshold=stop_threshold,
-                                      stop_gate=stop_gate, sample=sample)
+                                      stop_gate=stop_gate, sample=sample, sample_stop=sample_stop,
+                                      no_reversal=no_reversal)
         lidar_guard, stop_threshold = rules["lidar_guard"], rules["stop_threshold"]
         stop_gate, sample = rules["stop_gate"], rules["sample"]
         cfg = self.model.config
         self.num_envs = max(1, int(context.num_envs))
-        self.mask = CollisionMask(self.num_envs, context.forward_step, context.turn_angle_deg)
+        self.no_reversal = bool(rules["no_reversal"])
+        self.sample_stop = bool(rules["sample_stop"])     # acts only with sample (an argmax draws nothing)
+        self.mask = CollisionMask(self.num_envs, context.forward_step, context.turn_angle_deg,
+                                  self.no_reversal, self.sample_stop)
         self.state = self.model.initial_state(self.num_envs)
         self.slots = SlotStates.create(self.num_envs, cfg.num_actions)   # "none" before step 0
         self.withheld = frozenset() if own_stop else frozenset({int(Action.STOP)})

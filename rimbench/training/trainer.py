@@ -81,6 +81,10 @@ class TrainConfig:
     # demos whose explore expert handed over blind (DemoSet.blind_handover): "keep" them,
     # "mask" the action loss from the handover on, or "drop" the episodes
     blind: str = "keep"
+    # the previous-action input of the expert's demos: the action "executed" (the paper's),
+    # or the one the expert "intended", its label, which differs only where DART perturbed
+    # it; learner-driven (DAgger) episodes always feed what ran (training_sequences)
+    prev_action: str = "executed"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -126,13 +130,16 @@ class Sequence:
 
 
 BLIND_MODES = ("keep", "mask", "drop")
+PREV_ACTION_SOURCES = ("executed", "intended")
 
 
 def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
-                       blind: str = "keep") -> list[Sequence]:
+                       blind: str = "keep", prev_action: str = "executed") -> list[Sequence]:
 
     if blind not in BLIND_MODES:
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
+    if prev_action not in PREV_ACTION_SOURCES:
+        raise RimbenchError(f"prev_action={prev_action!r}: expected one of {', '.join(PREV_ACTION_SOURCES)}")
     out = []
     for ep in demos.episodes:
         if not ep.trained:
@@ -144,8 +151,12 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
         if handover is not None and blind == "drop":
             continue
         action = ep.label[keep]                                   # the expert's choices
-        # the policy is fed what it really did last ("none" at step 0)
-        prev = np.concatenate([[num_actions], ep.action[keep][:-1]])
+        # the policy is fed what it really did last ("none" at step 0), or, with "intended",
+        # what the expert meant to do: after a perturbed turn the expert's correction turns
+        # back, and fed the perturbed turn a policy learns "after a turn, turn back"
+        # (docs/finding-objects.md, "Turns undone"); its own actions are all intended
+        intended = prev_action == "intended" and not ep.meta.get("driven")
+        prev = np.concatenate([[num_actions], (ep.label if intended else ep.action)[keep][:-1]])
         weight = inflection_weights(torch.as_tensor(action), coefficient).numpy()
         if handover is not None:   # "mask": the steps still run (memory), without an action loss
             weight = np.where(keep >= handover, 0.0, weight).astype(weight.dtype)
@@ -824,7 +835,7 @@ def _prepare(policy: str, demos, out: Path, tcfg: TrainConfig, model_overrides: 
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "train.json", json.dumps(info, indent=1))
     seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim",
-                              blind=tcfg.blind)
+                              blind=tcfg.blind, prev_action=tcfg.prev_action)
     train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
     return info, mcfg, train_seqs, val_seqs
 

@@ -240,6 +240,33 @@ def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
     assert actions.count(Action.STOP) > 0 and out["refused"] > 0
 
 
+def test_the_archive_draws_stops_and_keeps_turning_as_the_policy_does(episode, tmp_path):
+    """A copy of the default that recommends sample_stop and no_reversal: the reference
+    runner takes the policy's actions, and no turn is undone before a forward move."""
+    import shutil
+
+    goal, observations, _, _ = episode
+    both = tmp_path / "rim-rules.safetensors"
+    shutil.copyfile(RIM_SAMPLED, both)
+    set_inference_defaults(both, sample=True, stop_gate=0.5, sample_stop=True, no_reversal=True)
+    actions, _, _ = in_process(str(both), goal, observations, seed=SEED)
+    assert actions != in_process(RIM_SAMPLED, goal, observations, seed=SEED)[0]
+    meta = export_policy("rim", tmp_path / "rules.pt", checkpoint=str(both))
+    assert meta["sample_stop"] and meta["no_reversal"]
+    out = run_reference(tmp_path / "rules.pt", goal, observations, tmp_path, seed=SEED)
+    assert out["actions"].tolist() == actions
+    turns = [a for a in actions if a in (Action.TURN_LEFT, Action.TURN_RIGHT, Action.MOVE_FORWARD)]
+    assert Action.TURN_LEFT in turns or Action.TURN_RIGHT in turns
+    # between two forward moves the turns all go one way
+    run = []
+    for a in turns + [Action.MOVE_FORWARD]:
+        if a == Action.MOVE_FORWARD:
+            assert len(set(run)) <= 1, run
+            run = []
+        else:
+            run.append(a)
+
+
 def test_unexportable_requests_are_refused(tmp_path):
     with pytest.raises(RimbenchError, match="onnxruntime"):
         export_policy("rim", tmp_path / "x.onnx", fmt="onnx")

@@ -491,6 +491,51 @@ def test_sampled_actions_follow_the_softmax_and_the_masks():
     assert cm.choose(0, stop_best, also=frozenset({0})) in {1, 2, 3, 4, 5}
     cm.choose(0, torch.tensor([0.0, 9.0, 0, 0, 0, 0]))
     assert cm.record(0, moved=False) and 1 not in {cm.choose(0, logits) for _ in range(50)}
+    # sample_stop: the stop is drawn at its probability too, unless the caller withholds it
+    eager = CollisionMask(1, sample_stop=True)
+    eager.rngs[0] = np.random.default_rng(1)
+    picks = np.array([eager.choose(0, logits) for _ in range(4000)])
+    assert abs((picks == 0).mean() - 0.05) < 0.015
+    drawn = {eager.choose(0, stop_best) for _ in range(100)}
+    assert 0 in drawn and 1 in drawn                     # where stop is the argmax, a move too
+    assert 0 not in {eager.choose(0, stop_best, also=frozenset({0})) for _ in range(100)}
+
+
+def test_no_reversal_never_undoes_a_turn_until_a_forward_move():
+    import numpy as np
+
+    from rimbench.tasks.actions import Action
+    left, right, forward = int(Action.TURN_LEFT), int(Action.TURN_RIGHT), int(Action.MOVE_FORWARD)
+    prefers_right = torch.tensor([0.0, 1.0, 2.0, 3.0, -9.0, -9.0])      # right > left > forward
+    cm, plain = CollisionMask(1, no_reversal=True), CollisionMask(1)
+    for mask in (cm, plain):
+        mask.last_action[0] = left                  # the episode began with a left turn
+        mask.record(0, moved=True)
+    assert plain.choose(0, prefers_right) == right  # without the rule: turn back
+    assert cm.choose(0, prefers_right) == left      # with it: the next best, left again
+    cm.record(0, moved=True)
+    assert cm.choose(0, prefers_right) == left      # still masked while turning on the spot
+    cm.record(0, moved=True)
+    cm.last_action[0] = int(Action.LOOK_UP)         # a tilt does not lift it either
+    cm.record(0, moved=True)
+    assert cm.choose(0, prefers_right) == left
+    cm.last_action[0] = forward                     # a forward move does
+    cm.record(0, moved=True)
+    assert cm.choose(0, prefers_right) == right
+    cm.record(0, moved=True)                        # now turned right
+    cm.last_action[0] = forward                     # a blocked forward does not lift it
+    cm.record(0, moved=False)
+    prefers_left = torch.tensor([0.0, 3.0, 4.0, 2.0, -9.0, -9.0])     # left > forward > right
+    assert cm.choose(0, prefers_left) == right
+    cm.reset(0)
+    assert cm.turned[0] is None and cm.choose(0, prefers_right) == right
+    # sampled: the masked turn is never drawn
+    cm.reset(0)
+    cm.last_action[0] = right
+    cm.record(0, moved=True)
+    cm.rngs[0] = np.random.default_rng(0)
+    flat = torch.tensor([-9.0, 0.0, 0.0, 0.0, -9.0, -9.0])
+    assert {cm.choose(0, flat) for _ in range(100)} == {forward, right}
 
 
 # --------------------------------------------------------------------------- registry

@@ -111,6 +111,19 @@ def test_perturbed_demos_train_on_the_expert_labels(tmp_path, encoder_file):
         assert (seq.action == ep.label[keep]).all()                 # targets: the expert's choices
         assert (seq.prev_action[1:] == ep.action[keep][:-1]).all()  # inputs: what was executed
         assert (ep.label != ep.action).any()
+    # "intended": the inputs are the expert's labels, so a perturbed step is fed as meant...
+    intended = training_sequences(demos, 2.0, 4, with_map=False, prev_action="intended")
+    for ep, seq, plain in zip(demos.episodes, intended, seqs):
+        keep = ep.keep()
+        assert (seq.prev_action[1:] == ep.label[keep][:-1]).all() and seq.prev_action[0] == 4
+        assert (seq.prev_action != plain.prev_action).any()
+        assert (seq.action == plain.action).all() and (seq.weight == plain.weight).all()
+    # ...but a learner-driven (DAgger) episode is fed what ran: the learner meant its actions
+    demos.episodes[0].meta["driven"] = True
+    driven = training_sequences(demos, 2.0, 4, with_map=False, prev_action="intended")[0]
+    assert (driven.prev_action == seqs[0].prev_action).all()
+    with pytest.raises(RimbenchError, match="prev_action='label'"):
+        training_sequences(demos, 2.0, 4, with_map=False, prev_action="label")
     with pytest.raises(RimbenchError, match="another perturb"):
         collect_demos(out, benchmark=BENCH, split="val", episodes=2, per_house=2, expert="shortest",
                       encoder=encoder_file, perturb=0.1, progress=False)
