@@ -76,7 +76,8 @@ class CollisionMask:
     until the base next moves forward. Why: DART's corrections teach "after a turn, turn
     back" (in the objectnav-tiago demos 11% of labels reverse a perturbed turn), and a
     sampled policy then spends a fifth of its steps swinging left and right on the spot,
-    where the expert does on 2% (docs/finding-objects.md, "Turns undone").
+    where the expert does on 2%. Measured, it trades the swinging for spins: SR within
+    noise (docs/finding-objects.md, "Turns undone"), so it is off by default.
 
     Blocked means the move or turn achieved under half of what it was commanded
     (`blocked_move`, from the gps/compass before and after it): on the teleported base a

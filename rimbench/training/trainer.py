@@ -154,7 +154,8 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
         # the policy is fed what it really did last ("none" at step 0), or, with "intended",
         # what the expert meant to do: after a perturbed turn the expert's correction turns
         # back, and fed the perturbed turn a policy learns "after a turn, turn back"
-        # (docs/finding-objects.md, "Turns undone"); its own actions are all intended
+        # (docs/finding-objects.md, "Turns undone"; measured, it halves SR: the model then
+        # copies its last action); a learner's own actions are all intended
         intended = prev_action == "intended" and not ep.meta.get("driven")
         prev = np.concatenate([[num_actions], (ep.label if intended else ep.action)[keep][:-1]])
         weight = inflection_weights(torch.as_tensor(action), coefficient).numpy()
