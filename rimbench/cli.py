@@ -575,6 +575,9 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--goal-detector", is_flag=True,
               help="beyond the paper: a per-category detector on the frozen features, trained on "
                    "the demos' presence/area targets, feeds the goal's scores into o_t")
+@click.option("--visit-map", is_flag=True,
+              help="beyond the paper: an egocentric grid of how often the cells around were "
+                   "visited, from the poses alone, in o_t (rimbench.policies.visits)")
 @click.option("--detector-source", type=click.Choice(["learned", "ground-truth"]), default="learned",
               show_default=True,
               help="with --goal-detector: its scores from the frozen features, or from the env's "
@@ -620,8 +623,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
                    "e.g. encoder.rgb,encoder.depth")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
-                  no_agent_pose, goal_film, goal_detector, detector_source, aux, no_prev_action, goal_swap,
-                  blind, prev_action_source, seed, threads, device, precision, batch, export,
+                  no_agent_pose, goal_film, goal_detector, visit_map, detector_source, aux, no_prev_action,
+                  goal_swap, blind, prev_action_source, seed, threads, device, precision, batch, export,
                   export_inference, finetune_from, iterations, lr, freeze):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs), or
     fine-tune a checkpoint on a few demos or robot recordings (--finetune)."""
@@ -633,7 +636,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         architecture = {"--config": config_name != "cpu-small", "--epochs": epochs is not None,
                         "--map-size": map_size is not None, "--no-map-positions": no_map_positions,
                         "--no-agent-pose": no_agent_pose, "--goal-film": goal_film,
-                        "--goal-detector": goal_detector, "--aux": aux != "all",
+                        "--goal-detector": goal_detector, "--visit-map": visit_map, "--aux": aux != "all",
                         "--detector-source": detector_source != "learned",
                         "--no-prev-action": no_prev_action}
         given = [name for name, on in architecture.items() if on]
@@ -660,6 +663,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         model["agent_pose"] = False
     if goal_film:
         model["goal_film"] = True
+    if visit_map:
+        model["visit_map"] = True
     if no_prev_action:
         model["prev_action_input"] = False
     if detector_source != "learned" and not goal_detector:

@@ -90,6 +90,9 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     if policy.model.config.goal_detector and policy.model.config.detector_source == "ground-truth":
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")
+    if policy.model.config.visit_map:
+        raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map, which the archive's "
+                            f"inputs do not carry yet: serve it with `rimbench serve` instead")
     lidar = bench.embodiment.lidar
     contract = Contract.from_context(context, policy_name, policy.needs,
                                      lidar.max_range if lidar else None)

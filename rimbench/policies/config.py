@@ -8,7 +8,8 @@ Batch format (all models), a dict of tensors over a window of T steps:
 `rgb` (B,T,rgb_dim), `depth` (B,T,depth_dim), `gps` (B,T,2), `compass` (B,T,1) radians,
 `objectgoal` (B,) long, `prev_action` (B,T) long (num_actions = none), `step` (B,T) long,
 `action` (B,T) long, `weight` (B,T) float, `mask` (B,T) bool (valid steps form a prefix);
-optional `map_target` (B,T,2,M,M), `sem_presence` (B,T,C), `sem_area` (B,T,C).
+optional `map_target` (B,T,2,M,M), `sem_presence` (B,T,C), `sem_area` (B,T,C), `visits`
+(B,T,25) (rimbench.policies.visits).
 One step at inference (`PolicyNet.step`) takes the same keys without T.
 """
 
@@ -27,7 +28,8 @@ DETECTOR_SOURCES = ("learned", "ground-truth")
 
 # Per-step inputs every model reads (the goal is per episode).
 STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
-OPTIONAL_STEP_KEYS = ("sem_presence", "sem_area")   # read only by a ground-truth goal detector
+# read only by a ground-truth goal detector (sem_*) or a visit_map model (visits)
+OPTIONAL_STEP_KEYS = ("sem_presence", "sem_area", "visits")
 
 
 @dataclass(frozen=True)
@@ -44,6 +46,7 @@ class ModelConfig:
     goal_film: bool = False        # beyond the paper: the goal scales and shifts the visual slots
     goal_detector: bool = False    # beyond the paper: the goal's detected presence/area in o_t
     detector_source: str = "learned"   # "ground-truth": the env's semantic frame instead (a diagnosis)
+    visit_map: bool = False        # beyond the paper: how often the cells around were visited, in o_t
     rgb_dim: int = 2048            # frozen encoder feature sizes
     depth_dim: int = 2048
     num_categories: int = 21

@@ -10,6 +10,8 @@ step embedding, the transformer encoder, and `PolicyNet`, the models' common bas
 - `GoalDetector` (goal_detector, beyond the paper): per-category presence and pixel fraction
   from the frozen features, supervised by the demos' semantic targets; the goal category's
   two scores are added to the goal slot.
+- `visit_map` (beyond the paper): the egocentric visit grid (rimbench.policies.visits),
+  through a Linear, is added to the previous-action slot.
 - `sinusoidal_embedding`: the step-index embedding added to o_t in the transformer models.
 - `PositionalEncoderLayer` / `PositionalEncoder`: a post-LN transformer encoder layer (GELU,
   dropout) in which a position vector is added to the queries and keys, not the values, in
@@ -27,6 +29,7 @@ from torch import nn
 from rimbench.errors import RimbenchError
 from rimbench.policies.config import OPTIONAL_STEP_KEYS, STEP_KEYS, ModelConfig
 from rimbench.policies.losses import combine_losses
+from rimbench.policies.visits import FEATURES as VISIT_FEATURES
 
 
 # ----------------------------------------------------------------------------- observation token
@@ -103,6 +106,7 @@ class ObservationEncoder(nn.Module):
             nn.init.zeros_(self.film.weight)
         self.detector = GoalDetector(c) if c.goal_detector else None
         self.detection = nn.Linear(2, s) if c.goal_detector else None
+        self.visits = nn.Linear(VISIT_FEATURES, s) if c.visit_map else None
         # slot offsets in the token
         self.visual_slice = slice(0, c.depth_width + c.rgb_width)                     # depth + rgb
         self.pose_slice = slice(c.depth_width + c.rgb_width, c.depth_width + c.rgb_width + 2 * s)
@@ -142,7 +146,13 @@ class ObservationEncoder(nn.Module):
         prev = obs["prev_action"]
         if not self.config.prev_action_input:
             prev = torch.full_like(prev, self.config.num_actions)     # the "none" token
-        token = torch.cat([visual, pose, goal_slot, self.prev_action(prev)], dim=-1)
+        prev_slot = self.prev_action(prev)
+        if self.visits is not None:
+            if "visits" not in obs:
+                raise RimbenchError("a visit_map model needs `visits` in its inputs "
+                                    "(rimbench.policies.visits)")
+            prev_slot = prev_slot + self.visits(obs["visits"])
+        token = torch.cat([visual, pose, goal_slot, prev_slot], dim=-1)
         return token, self.pose_token(obs["gps"], obs["compass"])
 
     def goal_scores(self, obs: dict, goal: torch.Tensor) -> torch.Tensor:

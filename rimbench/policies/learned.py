@@ -47,6 +47,7 @@ from rimbench.policies.checkpoint import load_checkpoint, update_checkpoint_extr
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.inference import (CollisionMask, LidarGuard, assign_state, extend_state,
                                          select_state)
+from rimbench.policies.visits import VisitGrid
 from rimbench.resources import data_path
 from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import DEFAULT_BENCHMARK, recorded_camera
@@ -87,12 +88,13 @@ class SlotStates:
     last_pose: list               # (x, y, heading) when the model last ran, or None
     last_logits: list             # the model's last logits (a collision re-chooses from them)
     goal_seen: list               # the stop gate's verdict on the slot's last frame
+    visits: list                  # VisitGrid: where the episode's model steps stood
 
     @classmethod
     def create(cls, num_envs: int, none_action: int) -> "SlotStates":
         return cls(none_action, np.zeros(num_envs, np.int64), np.zeros(num_envs, np.int64),
                    np.full(num_envs, none_action, np.int64), [None] * num_envs,
-                   [None] * num_envs, [True] * num_envs)
+                   [None] * num_envs, [True] * num_envs, [VisitGrid() for _ in range(num_envs)])
 
     def __len__(self) -> int:
         return len(self.goal)
@@ -107,6 +109,7 @@ class SlotStates:
         self.last_pose += [None] * extra
         self.last_logits += [None] * extra
         self.goal_seen += [True] * extra
+        self.visits += [VisitGrid() for _ in range(extra)]
 
     def reset(self, index: int, goal: int) -> None:
         self.goal[index] = goal
@@ -115,6 +118,7 @@ class SlotStates:
         self.last_pose[index] = None
         self.last_logits[index] = None
         self.goal_seen[index] = True
+        self.visits[index].reset()
 
 
 class LearnedPolicy(Policy):
@@ -316,6 +320,9 @@ class LearnedPolicy(Policy):
                  "prev_action": torch.from_numpy(self.slots.prev_action[idx]),
                  "step": torch.from_numpy(self.slots.step_index[idx]),
                  "objectgoal": torch.from_numpy(self.slots.goal[idx])}
+        if self.model.config.visit_map:   # the pose of each model step, as in training
+            obs_t["visits"] = torch.from_numpy(np.stack(
+                [self.slots.visits[i].step(gps[i], compass[i, 0]) for i in idx]))
         if self.ground_truth_goal:
             if "semantic" not in observations:
                 raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "

@@ -57,6 +57,7 @@ from rimbench.policies.config import ModelConfig, get_config
 from rimbench.policies.layers import detach_state
 from rimbench.policies.losses import episode_weighted_mean, inflection_weights
 from rimbench.policies.registry import make_model, model_kinds
+from rimbench.policies.visits import visit_features
 from rimbench.resources import source_revision
 from rimbench.tasks.actions import Action
 from rimbench.training.demos import DemoSet
@@ -124,6 +125,7 @@ class Sequence:
     presence: np.ndarray
     area: np.ndarray
     scene_id: str
+    visits: np.ndarray | None = None    # (T, 25) egocentric visit grids, for a visit_map model
 
     def __len__(self) -> int:
         return len(self.action)
@@ -134,7 +136,8 @@ PREV_ACTION_SOURCES = ("executed", "intended")
 
 
 def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
-                       blind: str = "keep", prev_action: str = "executed") -> list[Sequence]:
+                       blind: str = "keep", prev_action: str = "executed",
+                       visits: bool = False) -> list[Sequence]:
 
     if blind not in BLIND_MODES:
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
@@ -168,7 +171,8 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
             weight=weight,
             map_target=demos.map_target(ep, keep) if with_map else None,
             presence=demos.presence(ep, keep), area=ep.area[keep].astype(np.float32),
-            scene_id=ep.meta["scene_id"]))
+            scene_id=ep.meta["scene_id"],
+            visits=visit_features(ep.gps[keep], ep.compass[keep]) if visits else None))
     return out
 
 
@@ -198,6 +202,8 @@ def make_batch(seqs: list[Sequence], start: int, length: int) -> dict[str, torch
         "sem_presence": pad(lambda s: s.presence, (seqs[0].presence.shape[1],), np.float32),
         "sem_area": pad(lambda s: s.area, (seqs[0].area.shape[1],), np.float32),
     }
+    if seqs[0].visits is not None:
+        batch["visits"] = pad(lambda s: s.visits, (seqs[0].visits.shape[1],), np.float32)
     if seqs[0].map_target is not None:
         m = seqs[0].map_target.shape[1:]
         batch["map_target"] = pad(lambda s: s.map_target, m, np.float32)
@@ -836,7 +842,7 @@ def _prepare(policy: str, demos, out: Path, tcfg: TrainConfig, model_overrides: 
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "train.json", json.dumps(info, indent=1))
     seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim",
-                              blind=tcfg.blind, prev_action=tcfg.prev_action)
+                              blind=tcfg.blind, prev_action=tcfg.prev_action, visits=mcfg.visit_map)
     train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
     return info, mcfg, train_seqs, val_seqs
 

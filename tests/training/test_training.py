@@ -556,6 +556,45 @@ def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_
         policy.act(obs)
 
 
+def test_a_visit_map_model_sees_the_same_grids_in_training_and_in_an_episode(checkpoints, demo_dir,
+                                                                            tmp_path):
+    """visit_map: the trainer's grids are those of the demo's kept poses, and the policy
+    builds its own from the poses of its model steps (not of collision re-choices), from
+    scratch each episode."""
+    import dataclasses
+
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
+    from rimbench.policies.visits import visit_features
+    from rimbench.training.trainer import make_batch, training_sequences
+
+    demos = DemoSet(demo_dir)
+    seqs = training_sequences(demos, demos.inflection_coefficient(), 6, with_map=False, visits=True)
+    for ep, seq in zip(demos.episodes, seqs):
+        keep = ep.keep()
+        np.testing.assert_array_equal(seq.visits, visit_features(ep.gps[keep], ep.compass[keep]))
+    assert make_batch(seqs, 0, 8)["visits"].shape == (len(seqs), 8, 25)
+    assert training_sequences(demos, 1.0, 6, with_map=False)[0].visits is None
+
+    plain = load_checkpoint(checkpoints["gru"])
+    config = dataclasses.replace(plain.config, visit_map=True)
+    model = make_model("gru", config)
+    model.load_state_dict(plain.state_dict(), strict=False)
+    path = save_checkpoint(tmp_path / "gru-visits.safetensors", model, config, plain.checkpoint_extra)
+    policy, obs = _fixed_logits_policy(path, [0.0, 5.0, 1.0, 3.0, 2.0, 0.0])   # forward
+    seen = []
+    real_step = policy.model.step
+    policy.model.step = lambda obs_t, state: (seen.append(obs_t["visits"]), real_step(obs_t, state))[1]
+    for k in range(3):                        # forward 0.25 m a step, then a blocked one
+        policy.act(dict(obs, gps=np.array([[0.25 * k, 0.0]], np.float32)))
+    policy.act(dict(obs, gps=np.array([[0.5, 0.0]], np.float32)))    # blocked: re-chosen, no model
+    assert len(seen) == 3 and sum(policy.slots.visits[0].counts.values()) == 3
+    want = visit_features(np.array([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0]]), np.zeros(3))
+    np.testing.assert_allclose(torch.cat(seen).numpy(), want)
+    policy.reset(0, 3)
+    assert not policy.slots.visits[0].counts
+
+
 def test_checkpoint_of_another_kind_is_refused(checkpoints):
     from rimbench.policies import make_policy
     from rimbench.policies.base import PolicyContext
