@@ -17,7 +17,7 @@ import numpy as np
 
 from rimbench.errors import RimbenchError
 from rimbench.tasks.equivalence import same_recorded
-from rimbench.tasks.metrics import headline_measures
+from rimbench.tasks.metrics import MEASURES, headline_measures
 from rimbench.tasks.results import EPISODES_FILE, RUN_FILE, read_episode_results, read_json
 
 # run.json fields that must agree between every run compared
@@ -80,7 +80,11 @@ def compare(side_a: list[str | Path], side_b: list[str | Path], n_boot: int = 20
                                     f"{str(info.get(field))[:12]})")
     runs_a = [loaded[Path(d)][1] for d in side_a]
     runs_b = [loaded[Path(d)][1] for d in side_b]
-    result = paired_difference(runs_a, runs_b, n_boot=n_boot, seed=seed)
+    # the headline measures, then every other one that all runs recorded (oracle SR: how
+    # often the policy passed a goal, whether or not it stopped there)
+    shown = [*headline_measures(), *(m for m in MEASURES.values() if not m.headline and all(
+        m.name in record for run in runs_a + runs_b for record in run.values()))]
+    result = paired_difference(runs_a, runs_b, keys=[m.name for m in shown], n_boot=n_boot, seed=seed)
 
     def name(dirs):
         return ", ".join(Path(d).name for d in dirs)
@@ -90,7 +94,7 @@ def compare(side_a: list[str | Path], side_b: list[str | Path], n_boot: int = 20
              f"({len(side_b)} run{'s' * (len(side_b) > 1)}); {result['episodes']} paired episodes "
              f"in {result['houses']} houses, 95% CI by house-cluster bootstrap",
              "", "| Metric | A | B | A - B | 95% CI |", "|---|---:|---:|---:|---:|"]
-    for measure in headline_measures():
+    for measure in shown:
         r = result[measure.name]
         lines.append(f"| {measure.label} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | "
                      f"[{r['ci_low']:+.3f}, {r['ci_high']:+.3f}] |")

@@ -9,14 +9,17 @@ from rimbench.errors import RimbenchError
 from rimbench.tasks.compare import compare, paired_difference
 
 
-def _run(root, name, success, houses, episode_set="abc"):
-    """A run folder: episode i in house houses[i], with the given successes."""
+def _run(root, name, success, houses, episode_set="abc", oracle=None):
+    """A run folder: episode i in house houses[i], with the given successes (and oracle
+    successes, if given)."""
     folder = root / name
     folder.mkdir()
     (folder / "run.json").write_text(json.dumps({"benchmark": "b", "split": "val",
                                                  "episode_set_hash": episode_set}))
     lines = [json.dumps({"episode_id": str(i), "scene_id": f"h{h}", "success": float(s), "spl": float(s) / 2,
-                         "soft_spl": 0.5, "distance_to_goal": 1.0 - s}) for i, (s, h) in enumerate(zip(success, houses))]
+                         "soft_spl": 0.5, "distance_to_goal": 1.0 - s}
+                        | ({} if oracle is None else {"oracle_success": float(oracle[i])}))
+                        for i, (s, h) in enumerate(zip(success, houses))]
     (folder / "episodes.jsonl").write_text("\n".join(lines) + "\n")
     return folder
 
@@ -64,3 +67,12 @@ def test_compare_prints_the_table_and_refuses_other_episode_sets(tmp_path):
         compare([a], [other])
     with pytest.raises(RimbenchError, match="not a run folder"):
         compare([a], [tmp_path / "missing"])
+
+
+def test_compare_adds_the_measures_every_run_recorded(tmp_path):
+    houses = [0, 0, 1, 1]
+    a = _run(tmp_path, "a", [1, 0, 0, 0], houses, oracle=[1, 1, 1, 0])
+    b = _run(tmp_path, "b", [0, 0, 0, 0], houses, oracle=[1, 0, 0, 0])
+    assert "| Oracle SR | 0.750 | 0.250 | +0.500 |" in compare([a], [b], n_boot=200)
+    old = _run(tmp_path, "old", [0, 0, 0, 0], houses)   # a record from before the measure
+    assert "Oracle SR" not in compare([a], [old], n_boot=200)
