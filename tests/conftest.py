@@ -1,6 +1,15 @@
+import os
+
 import pytest
 
-import rimbench  # noqa: F401  (picks the headless GL backend before any test imports mujoco)
+# Under pytest-xdist (`-n auto`) the workers share the cores: torch's and OpenMP's default of
+# one thread per core in each worker (and in the CLI runs the tests start) oversubscribes
+# them, and OpenMP's spin-waits make that far slower than running the tests one by one.
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ and "OMP_NUM_THREADS" not in os.environ:
+    workers = int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
+    os.environ["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
+
+import rimbench  # noqa: E402,F401  (picks the headless GL backend before any test imports mujoco)
 
 
 @pytest.fixture(autouse=True, scope="session")
