@@ -31,7 +31,7 @@ from rimbench.tasks.equivalence import same_recorded
 from rimbench.tasks.metrics import headline_measures
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
                                     read_json)
-from rimbench.tasks.summary import summarize
+from rimbench.tasks.summary import OUTCOMES, episode_outcomes, summarize
 
 # (summary field, what differs) that must agree between ranked results, in the order checked
 MUST_MATCH = (("benchmark", "benchmarks"), ("task", "task settings"), ("split", "splits"),
@@ -71,6 +71,10 @@ def load_summary(directory: str | Path, first: int | None = None) -> dict:
         if field not in summary:
             raise RimbenchError(f"{directory}/{SUMMARY_JSON}: no '{field}' field")
     _refuse_partial(directory, summary)
+    if "outcomes" not in summary and (directory / EPISODES_FILE).is_file():
+        # a summary.json from before outcomes were summarised: they are in its records
+        outcomes = episode_outcomes(read_episode_results(directory / EPISODES_FILE))
+        summary = summary | ({"outcomes": outcomes} if outcomes else {})
     return summary
 
 
@@ -218,6 +222,15 @@ def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
             cells.append(f"{stats['success']['mean']:.3f} / {stats['spl']['mean']:.3f}")
         lines.append(f"| {_md(category)} | {count if count is not None else '-'} | "
                      + " | ".join(cells) + " |")
+    ended = [r for r in rows if r["summary"].get("outcomes")]
+    if ended:
+        lines += ["", "## How episodes end (share of episodes; near: within the success "
+                  "distance of a goal at some step)", "",
+                  "| Policy | Run | " + " | ".join(label for _, label in OUTCOMES) + " |",
+                  "|---|---|" + "---:|" * len(OUTCOMES)]
+        lines += [f"| {_md(r['policy'])} | {_md(r['run'])} | "
+                  + " | ".join(f"{r['summary']['outcomes'][key]:.3f}" for key, _ in OUTCOMES) + " |"
+                  for r in ended]
     return "\n".join(lines) + "\n"
 
 
@@ -230,6 +243,7 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
     for category in categories:
         header += [f"{category}_n"] + [f"{category}_{m}{x}" for m in ("sr", "spl")
                                         for x in ("", "_ci_low", "_ci_high")]
+    header += [f"outcome_{key}" for key, _ in OUTCOMES]
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(header)
@@ -250,6 +264,8 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
                 line.append(stats["success"].get("n", ""))
                 for key in ("success", "spl"):
                     line += [stats[key].get(x, "") for x in ("mean", "ci_low", "ci_high")]
+        outcomes = r["summary"].get("outcomes") or {}
+        line += [outcomes.get(key, "") for key, _ in OUTCOMES]
         writer.writerow(line)
     return buffer.getvalue()
 
@@ -314,5 +330,17 @@ def _html(title: str, rows: list[dict], categories: list[str]) -> str:
                          f'{_ci_text(stats["success"])} / {_ci_text(stats["spl"])} '
                          f'<small>(n={stats["success"].get("n", "?")})</small></td>')
         parts.append(f"<tr><td>{e(category)}</td>{''.join(cells)}</tr>")
-    parts.append(f"</tbody></table><script>{_SORT_SCRIPT}</script></body></html>")
+    parts.append("</tbody></table>")
+    ended = [r for r in rows if r["summary"].get("outcomes")]
+    if ended:
+        parts.append("<h2>How episodes end (share of episodes)</h2>"
+                     '<table class="sortable"><thead><tr><th>Policy</th><th>Run</th>'
+                     + "".join(f"<th>{e(label)}</th>" for _, label in OUTCOMES) + "</tr></thead><tbody>")
+        for r in ended:
+            shares = r["summary"]["outcomes"]
+            parts.append(f"<tr><td>{e(r['policy'])}</td><td>{e(r['run'])}</td>"
+                         + "".join(f'<td class="n" data-v="{shares[key]!r}">{shares[key]:.3f}</td>'
+                                   for key, _ in OUTCOMES) + "</tr>")
+        parts.append("</tbody></table>")
+    parts.append(f"<script>{_SORT_SCRIPT}</script></body></html>")
     return "\n".join(parts) + "\n"

@@ -4,22 +4,53 @@ category (summary.json), and its Markdown table (summary.md). The leaderboard us
 from __future__ import annotations
 
 from rimbench.errors import RimbenchError
+from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import recorded_camera
 from rimbench.tasks.metrics import MEASURES, aggregate, headline_measures, metric_keys
 from rimbench.tasks.results import timestamp
 
 
+# How an episode ends, by whether it ever came within the success distance of a goal (oracle
+# success) and whether the policy stopped: it tells a policy that does not explore (never
+# near a goal) from one that does not recognise the goal (near one, but no stop there).
+OUTCOMES = (("success", "success"),
+            ("passed_stopped_elsewhere", "near a goal, stopped elsewhere"),
+            ("passed_no_stop", "near a goal, never stopped"),
+            ("false_stop", "never near one, stopped"),
+            ("no_stop", "never near one, never stopped"))
+
+
+def episode_outcome(record: dict) -> str:
+    """The OUTCOMES key of one episode record (its last action tells whether it stopped)."""
+    if record["success"]:
+        return "success"
+    stopped = bool(record["actions"]) and int(record["actions"][-1]) == int(Action.STOP)
+    if record["oracle_success"]:
+        return "passed_stopped_elsewhere" if stopped else "passed_no_stop"
+    return "false_stop" if stopped else "no_stop"
+
+
+def episode_outcomes(records: list[dict]) -> dict[str, float] | None:
+    """The share of episodes of each outcome, or None where a record lacks what it takes."""
+    if not records or any("actions" not in r or "oracle_success" not in r for r in records):
+        return None
+    keys = [episode_outcome(r) for r in records]
+    return {key: keys.count(key) / len(keys) for key, _ in OUTCOMES}
+
+
 def summarize(records: list[dict], run_info: dict, n_boot: int = 1000) -> dict:
-    """summary.json's content: the run fields, counts and aggregate() with CIs."""
+    """summary.json's content: the run fields, counts, aggregate() with CIs and outcomes."""
     if not records:
         raise RimbenchError(f"no finished episodes to summarise for {run_info.get('benchmark')}")
     stats = aggregate(records, keys=metric_keys(), by="object_category", n_boot=n_boot, seed=0)
     counts: dict[str, int] = {}
     for r in records:
         counts[r["object_category"]] = counts.get(r["object_category"], 0) + 1
+    outcomes = episode_outcomes(records)
     return {**run_info, "episodes": len(records),
             "counts": dict(sorted(counts.items())),
             "overall": stats["overall"], "per_category": stats["per_category"],
+            **({"outcomes": outcomes} if outcomes else {}),
             "wall_time_s": float(sum(float(r.get("wall_time_s", 0.0)) for r in records)),
             "summarized_at": timestamp()}
 
@@ -54,4 +85,7 @@ def summary_markdown(summary: dict) -> str:
     for category, stats in summary["per_category"].items():
         lines.append(f"| {category} | {stats['success']['n']} | "
                      + " | ".join(_ci(stats[m.name], m.digits) for m in headline) + " |")
+    if summary.get("outcomes"):
+        lines += ["", "## How episodes end", "", "| Outcome | Share |", "|---|---:|"]
+        lines += [f"| {label} | {summary['outcomes'][key]:.3f} |" for key, label in OUTCOMES]
     return "\n".join(lines) + "\n"

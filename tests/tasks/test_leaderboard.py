@@ -84,7 +84,7 @@ def test_ranks_by_spl_then_sr_and_writes_md_csv_html(tmp_path, three):
     assert page.startswith("<!DOCTYPE html>")
     assert page.index("rim") < page.index("oracle") < page.index("random")
     assert "http" not in page and "src=" not in page      # self-contained, works offline
-    assert page.count('<table class="sortable">') == 2 and page.count("<script>") == 1
+    assert page.count('<table class="sortable">') == 3 and page.count("<script>") == 1   # + outcomes
     assert 'data-v="0.7"' in page                          # SPL cells sort by their means
     assert float(rows[0]["bed_sr_ci_low"]) <= float(rows[0]["bed_sr"]) <= float(rows[0]["bed_sr_ci_high"])
     assert "] / " in page.split("Per category")[1]         # per-category intervals
@@ -148,3 +148,36 @@ def test_not_a_result_directory(tmp_path):
         leaderboard([tmp_path / "empty"], out=tmp_path)
     with pytest.raises(RimbenchError, match="at least one"):
         leaderboard([], out=tmp_path)
+
+
+def test_outcomes_tell_exploring_from_stopping(tmp_path):
+    """Each episode ends one of five ways; summary.md and the leaderboard give their shares,
+    for a run summarised before outcomes existed too (read from its episodes.jsonl)."""
+    from rimbench.tasks.summary import episode_outcome, episode_outcomes
+
+    def record(success, oracle, actions):
+        return {"success": float(success), "oracle_success": float(oracle), "actions": actions}
+
+    forward = [1, 1, 2]
+    cases = {"success": record(1, 1, [*forward, 0]),
+             "passed_stopped_elsewhere": record(0, 1, [*forward, 0]),
+             "passed_no_stop": record(0, 1, forward),
+             "false_stop": record(0, 0, [0]),
+             "no_stop": record(0, 0, forward)}
+    for key, r in cases.items():
+        assert episode_outcome(r) == key
+    shares = episode_outcomes([*cases.values(), cases["no_stop"]])
+    assert shares["no_stop"] == pytest.approx(2 / 6) and sum(shares.values()) == pytest.approx(1)
+    assert episode_outcomes([{"success": 0.0, "oracle_success": 0.0}]) is None   # no actions
+
+    # make_results' episodes are successes or stops far from any goal
+    run = make_results(tmp_path / "a", "rim", [1, 0, 0, 1], [0.5] * 4)
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["outcomes"]["success"] == 0.5 and summary["outcomes"]["false_stop"] == 0.5
+    assert "| never near one, stopped | 0.500 |" in (run / "summary.md").read_text()
+    del summary["outcomes"]   # as written before outcomes were summarised
+    (run / "summary.json").write_text(json.dumps(summary))
+    text = leaderboard([run], out=tmp_path / "board")
+    assert "## How episodes end" in text and "| rim | a | 0.500 | 0.000 | 0.000 | 0.500 | 0.000 |" in text
+    rows = list(csv.DictReader(open(tmp_path / "board" / "leaderboard.csv")))
+    assert float(rows[0]["outcome_false_stop"]) == 0.5
