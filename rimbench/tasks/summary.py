@@ -14,8 +14,8 @@ from rimbench.tasks.results import timestamp
 # success) and whether the policy stopped: it tells a policy that does not explore (never
 # near a goal) from one that does not recognise the goal (near one, but no stop there).
 OUTCOMES = (("success", "success"),
-            ("passed_stopped_elsewhere", "near a goal, stopped elsewhere"),
-            ("passed_no_stop", "near a goal, never stopped"),
+            ("near_stopped_elsewhere", "near a goal, stopped elsewhere"),
+            ("near_no_stop", "near a goal, never stopped"),
             ("false_stop", "never near one, stopped"),
             ("no_stop", "never near one, never stopped"))
 
@@ -26,7 +26,7 @@ def episode_outcome(record: dict) -> str:
         return "success"
     stopped = bool(record["actions"]) and int(record["actions"][-1]) == int(Action.STOP)
     if record["oracle_success"]:
-        return "passed_stopped_elsewhere" if stopped else "passed_no_stop"
+        return "near_stopped_elsewhere" if stopped else "near_no_stop"
     return "false_stop" if stopped else "no_stop"
 
 

@@ -160,8 +160,8 @@ def test_outcomes_tell_exploring_from_stopping(tmp_path):
 
     forward = [1, 1, 2]
     cases = {"success": record(1, 1, [*forward, 0]),
-             "passed_stopped_elsewhere": record(0, 1, [*forward, 0]),
-             "passed_no_stop": record(0, 1, forward),
+             "near_stopped_elsewhere": record(0, 1, [*forward, 0]),
+             "near_no_stop": record(0, 1, forward),
              "false_stop": record(0, 0, [0]),
              "no_stop": record(0, 0, forward)}
     for key, r in cases.items():
