@@ -53,7 +53,7 @@ from tqdm import tqdm
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable, file_sha256
-from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.policies.base import NEEDS, PolicyContext, make_policy
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
@@ -256,15 +256,15 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
     episode_set = generate_episode_set(bench, cfg.split, seeds=[job.seed], per_house=job.count,
                                        progress=False)
     camera = _config_camera(cfg)
-    env = ObjectNavEnv(bench, split=cfg.split, camera=camera, episodes=episode_set, semantic=True,
-                       expert=True)
     context = PolicyContext.from_benchmark(bench, camera=camera)   # FBE maps with this camera
+    driver = _Learner(cfg.learner, context) if cfg.learner else None
+    env = ObjectNavEnv(bench, split=cfg.split, camera=camera, episodes=episode_set, semantic=True,
+                       expert=True, lidar=driver is not None and "lidar" in driver.policy.needs)
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
     recorder = _StepRecorder(FBEPolicy(context), cfg, len(bench.categories))
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal,
                          inside_steps=cfg.inside_steps)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
-    driver = _Learner(cfg.learner, context) if cfg.learner else None
     shard, records = _ShardColumns(), []
     for index in range(len(episode_set.episodes)):
         recorder.start()
@@ -290,6 +290,9 @@ class _Learner:
     def __init__(self, checkpoint: str, context):
         kind = read_checkpoint_meta(checkpoint)["kind"]
         self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
+        # the observations it reads: the task's, and those it needs (the TIAGo++'s lidar guard)
+        self.keys = ("rgb", "depth", "gps", "compass", "objectgoal") + tuple(
+            NEEDS[need] for need in sorted(self.policy.needs))
 
     def reset(self, seed: list[int] | None = None) -> None:
         """seed: the episode's own sampling seed, for a checkpoint that samples its moves
@@ -301,7 +304,7 @@ class _Learner:
         if not self._started:   # the goal id is the observation's (the env's task id)
             self.policy.reset(0, int(np.asarray(obs["objectgoal"]).ravel()[0]), seed=self._seed)
             self._started = True
-        batch = {k: np.asarray(obs[k])[None] for k in ("rgb", "depth", "gps", "compass", "objectgoal")}
+        batch = {k: np.asarray(obs[k])[None] for k in self.keys}
         return int(self.policy.act(batch)[0])
 
     def executed(self, action: int) -> None:
