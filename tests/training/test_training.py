@@ -788,6 +788,20 @@ def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpo
                       progress=False)
 
 
+@pytest.mark.slow
+def test_dagger_round_driven_by_a_lidar_guarded_learner(tmp_path):
+    """The shipped objectnav-tiago GRU guards its forward moves with the TIAGo++'s lidar, so
+    the env of a round it drives must give it the scan (it once failed with KeyError)."""
+    from rimbench.policies.learned import shipped_checkpoint
+
+    learner = str(shipped_checkpoint("gru-cpu-small", "objectnav-tiago"))
+    rounds = collect_demos(tmp_path / "round", benchmark="objectnav-tiago", split="val", episodes=1,
+                           per_house=1, expert="explore", progress=False, learner=learner,
+                           expert_share=0.5)
+    (ep,) = rounds.episodes
+    assert ep.meta["driven"] and (ep.label != ep.action).any()
+
+
 def _house_dies_once(job):
     """A demo worker for the pool test: house 1's first attempt kills its process (as a
     segfault inside Mesa would); every other call returns its seed."""
