@@ -764,8 +764,10 @@ class DemoSet:
         ratio = [p / g for p, g in zip(path, geo) if g > 0]
         houses = len({e.meta["scene_id"] for e in eps})
         perturbed = sum(int((e.label != e.action).sum()) for e in eps)
+        driven = [e for e in eps if e.meta.get("driven")]
         return {"episodes": len(eps), "houses": houses, "steps": steps, "collided_steps": collided,
-                "perturbed_steps": perturbed,
+                "perturbed_steps": perturbed, "driven_episodes": len(driven),
+                "false_stops": sum(int(e.meta.get("false_stops", 0)) for e in driven),
                 "success": float(np.mean([e.meta["success"] for e in eps])) if eps else 0.0,
                 "mean_steps": steps / max(1, len(eps)),
                 "path_over_geodesic": float(np.mean(ratio)) if ratio else float("nan"),
@@ -803,8 +805,11 @@ class DemoSet:
 
 def demo_summary(demos: DemoSet) -> str:
     s = demos.stats()
+    # steps run off the expert's label: DART's noise, or (DAgger) the learner's own moves
+    off = "run by the learner off the label" if s["driven_episodes"] else "perturbed"
+    stops = f", {s['false_stops']} false stops not run" if s["driven_episodes"] else ""
     return (f"{s['episodes']} demos in {s['houses']} houses, {s['steps']} steps "
-            f"({s['collided_steps']} collided, {s.get('perturbed_steps', 0)} perturbed), success {s['success']:.3f}, "
+            f"({s['collided_steps']} collided, {s['perturbed_steps']} {off}{stops}), success {s['success']:.3f}, "
             f"{s['mean_steps']:.1f} steps per episode, path/geodesic {s['path_over_geodesic']:.2f}, "
             f"inflection coefficient {s['inflection_coefficient']:.2f}, {s['size_mb']} MB")
 

@@ -16,7 +16,7 @@ import torch
 from rimbench.errors import RimbenchError
 from rimbench.policies.encoders import SmallCNNConfig, SmallCNNEncoder
 from rimbench.tasks.actions import Action
-from rimbench.training.demos import DemoSet, collect_demos, refeature_demos
+from rimbench.training.demos import DemoSet, collect_demos, demo_summary, refeature_demos
 from rimbench.tasks.targets import egocentric_map, semantic_targets
 from rimbench.training.trainer import get_train_config, train
 
@@ -777,6 +777,10 @@ def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpo
         executed_stop = ep.action == int(Action.STOP)
         assert (ep.label[executed_stop] == int(Action.STOP)).all()   # a false stop never runs
         assert (ep.label != ep.action).any()                          # the learner drove
+    stats = rounds.stats()
+    assert stats["driven_episodes"] == len(rounds)
+    assert stats["false_stops"] == sum(ep.meta["false_stops"] for ep in rounds.episodes)
+    assert "run by the learner off the label" in demo_summary(rounds)
     both = DemoSet(f"{demo_dir},{out}")
     assert len(both) == len(DemoSet(demo_dir)) + len(rounds)
     assert len(both.manifest["sources"]) == 2
