@@ -237,13 +237,16 @@ def _distance_to_polygon(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     return distance
 
 
-def _jsonable(value):
+def _jsonable(value, digits: int | None = 6):
+    """JSON-ready metadata: floats rounded to `digits` for the content hash, or exact (None)
+    for house.json, so that a cached house reads back the very floats it was built with
+    (rounded object boxes moved goal centres that sit on a 0.1 mm rounding edge)."""
     if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
+        return {k: _jsonable(v, digits) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
+        return [_jsonable(v, digits) for v in value]
     if isinstance(value, (np.floating, float)):
-        return round(float(value), 6)
+        return float(value) if digits is None else round(float(value), digits)
     if isinstance(value, np.integer):
         return int(value)
     return value
@@ -509,7 +512,7 @@ def save_house(house: House, directory: Path) -> None:
         for name, data in house.assets.items():
             (tmp / "assets" / name).write_bytes(data)
         meta = house.metadata() | {"content_hash": house.content_hash}
-        (tmp / "house.json").write_text(json.dumps(_jsonable(meta), indent=1, sort_keys=True))
+        (tmp / "house.json").write_text(json.dumps(_jsonable(meta, None), indent=1, sort_keys=True))
         if directory.exists():
             shutil.rmtree(directory)
         os.replace(tmp, directory)

@@ -21,11 +21,13 @@ def test_same_seed_same_bytes_and_hash():
 
 
 def test_save_and_read_round_trip_and_damage_is_reported(tmp_path):
-    house = load_house(11)
+    house = generate_house(11)
     save_house(house, tmp_path / "h")
     again = read_house(tmp_path / "h")
     assert again.content_hash == house.content_hash
-    assert [o.category for o in again.objects] == [o.category for o in house.objects]
+    # the very floats: episode goal centres are object boxes' midpoints rounded to 0.1 mm,
+    # so a cached house must give the built one's (it once stored them rounded to 1e-6)
+    assert again.objects == house.objects and again.rooms == house.rooms
     (tmp_path / "h" / "scene.xml").write_text(house.xml.replace("wall", "wali", 1))
     with pytest.raises(RimbenchError, match="content hash mismatch"):
         read_house(tmp_path / "h")
