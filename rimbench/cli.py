@@ -567,6 +567,8 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
               help="run folder (default runs/POLICY-CONFIG)")
 @click.option("--resume", is_flag=True, help="continue the run in --out")
 @click.option("--epochs", type=int, default=None, help="override the config's epochs")
+@click.option("--window", type=int, default=None,
+              help="override the config's TBPTT window (steps per gradient; cpu-small 64, paper 200)")
 @click.option("--map-size", type=int, default=None, help="rim: h = w of the implicit map")
 @click.option("--no-map-positions", is_flag=True, help="rim: no cell positions in attention")
 @click.option("--no-agent-pose", is_flag=True, help="no gps/compass input")
@@ -622,7 +624,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
               help="with --finetune: comma list of parameter-name prefixes left untrained, "
                    "e.g. encoder.rgb,encoder.depth")
 @user_errors
-def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, no_map_positions,
+def train_command(policy, config_name, demo_dir, out, resume, epochs, window, map_size, no_map_positions,
                   no_agent_pose, goal_film, goal_detector, visit_map, detector_source, aux, no_prev_action,
                   goal_swap, blind, prev_action_source, seed, threads, device, precision, batch, export,
                   export_inference, finetune_from, iterations, lr, freeze):
@@ -634,7 +636,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
         raise RimbenchError("--iterations, --lr and --freeze go with --finetune CKPT")
     if finetune_from is not None:
         architecture = {"--config": config_name != "cpu-small", "--epochs": epochs is not None,
-                        "--map-size": map_size is not None, "--no-map-positions": no_map_positions,
+                        "--window": window is not None, "--map-size": map_size is not None, "--no-map-positions": no_map_positions,
                         "--no-agent-pose": no_agent_pose, "--goal-film": goal_film,
                         "--goal-detector": goal_detector, "--visit-map": visit_map, "--aux": aux != "all",
                         "--detector-source": detector_source != "learned",
@@ -676,6 +678,10 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, map_size, 
     overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind, "prev_action": prev_action_source}
     if epochs is not None:
         overrides["epochs"] = epochs
+    if window is not None:
+        if window < 1:
+            raise RimbenchError(f"--window {window}: steps per TBPTT window, >= 1")
+        overrides["window"] = window
     if batch is not None:
         if batch < 1:
             raise RimbenchError(f"--batch {batch}: episodes per batch, >= 1")

@@ -162,3 +162,9 @@ def test_finetune_options_refuse_what_would_change_the_model(tmp_path):
     assert result.exit_code != 0 and "holds a gru model" in result.output
     result = runner.invoke(main, ["train", "--demos", str(tmp_path)])
     assert result.exit_code != 0 and "--policy is required" in result.output
+    result = runner.invoke(main, ["train", "--finetune", ckpt, "--demos", str(tmp_path),
+                                  "--window", "200"])
+    assert result.exit_code != 0 and "drop --window" in result.output
+    result = runner.invoke(main, ["train", "--policy", "gru", "--demos", str(tmp_path),
+                                  "--window", "0"])
+    assert result.exit_code != 0 and "--window 0: steps per TBPTT window" in result.output
