@@ -168,3 +168,22 @@ def test_finetune_options_refuse_what_would_change_the_model(tmp_path):
     result = runner.invoke(main, ["train", "--policy", "gru", "--demos", str(tmp_path),
                                   "--window", "0"])
     assert result.exit_code != 0 and "--window 0: steps per TBPTT window" in result.output
+
+
+def test_train_window_and_epochs_reach_the_trainer(tmp_path, monkeypatch):
+    """--window and --epochs override the training config the trainer is given."""
+    import rimbench.training.trainer as trainer
+
+    seen = {}
+
+    def fake_train(policy, demos, out, **kwargs):
+        seen.update(kwargs, policy=policy)
+        return tmp_path / "best.safetensors"
+
+    monkeypatch.setattr(trainer, "train", fake_train)
+    result = CliRunner().invoke(main, ["train", "--policy", "gru", "--demos", str(tmp_path),
+                                       "--out", str(tmp_path / "run"), "--window", "200",
+                                       "--epochs", "18"])
+    assert result.exit_code == 0, result.output
+    assert (seen["policy"], seen["window"], seen["epochs"]) == ("gru", 200, 18)
+    assert trainer.get_train_config("cpu-small", window=200).window == 200
