@@ -636,7 +636,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, window, ma
         raise RimbenchError("--iterations, --lr and --freeze go with --finetune CKPT")
     if finetune_from is not None:
         architecture = {"--config": config_name != "cpu-small", "--epochs": epochs is not None,
-                        "--window": window is not None, "--map-size": map_size is not None, "--no-map-positions": no_map_positions,
+                        "--window": window is not None, "--map-size": map_size is not None,
+                        "--no-map-positions": no_map_positions,
                         "--no-agent-pose": no_agent_pose, "--goal-film": goal_film,
                         "--goal-detector": goal_detector, "--visit-map": visit_map, "--aux": aux != "all",
                         "--detector-source": detector_source != "learned",

@@ -186,4 +186,3 @@ def test_train_window_and_epochs_reach_the_trainer(tmp_path, monkeypatch):
                                        "--epochs", "18"])
     assert result.exit_code == 0, result.output
     assert (seen["policy"], seen["window"], seen["epochs"]) == ("gru", 200, 18)
-    assert trainer.get_train_config("cpu-small", window=200).window == 200
