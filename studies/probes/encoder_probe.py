@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rimbench.errors import RimbenchError
 from rimbench.policies.encoders import FrozenEncoder, load_encoder
 from rimbench.training.pretrain import collect_frames, mean_average_precision
 
@@ -55,7 +56,8 @@ class SameConv(nn.Conv2d):
     def forward(self, x):
         (k, _), (s, _) = self.kernel_size, self.stride
         pads = [max((math.ceil(n / s) - 1) * s + k - n, 0) for n in x.shape[-2:]]
-        x = F.pad(x, (pads[1] // 2, pads[1] - pads[1] // 2, pads[0] // 2, pads[0] - pads[0] // 2))
+        if any(pads):
+            x = F.pad(x, (pads[1] // 2, pads[1] - pads[1] // 2, pads[0] // 2, pads[0] - pads[0] // 2))
         return F.conv2d(x, self.weight, self.bias, self.stride, 0, 1, self.groups)
 
 
@@ -162,8 +164,11 @@ def make_encoder(spec: str, lite0_weights: str | None) -> FrozenEncoder:
     if not spec.startswith("efficientnet-lite0"):
         return load_encoder(spec)
     if not lite0_weights:
-        raise SystemExit(f"encoder {spec!r} needs --lite0-weights (see the module docstring)")
-    return Lite0Encoder(lite0_weights, (224, 224) if spec.endswith("@224") else None)
+        raise RimbenchError(f"encoder {spec!r} needs --lite0-weights (see the module docstring)")
+    try:
+        return Lite0Encoder(lite0_weights, (224, 224) if spec.endswith("@224") else None)
+    except (OSError, RuntimeError) as exc:   # missing file, not a Lite0 state dict
+        raise RimbenchError(f"--lite0-weights {lite0_weights}: {exc}".splitlines()[0]) from None
 
 
 def features(encoder: FrozenEncoder, frames) -> tuple[np.ndarray, float]:
@@ -181,6 +186,11 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    try:   # every encoder before any rendering, so a bad spec or file costs nothing
+        encoders = [(spec, make_encoder(spec, args.lite0_weights))
+                    for spec in args.encoders.split(",")]
+    except RimbenchError as exc:
+        raise SystemExit(f"error: {exc}") from None
     fit = collect_frames("objectnav-tiago", FIT_HOUSES, args.frames_per_house, progress=False)
     test = collect_frames("objectnav-tiago", TEST_HOUSES, args.frames_per_house, rng_seed=1,
                           progress=False)
@@ -188,8 +198,7 @@ def main(argv=None) -> None:
           f"(houses {TEST_HOUSES[0]}-{TEST_HOUSES[-1]}), {fit.rgb.shape[2]}x{fit.rgb.shape[1]}")
     print("| encoder | features | presence mAP | near mAP | encode ms/frame |")
     print("| --- | ---: | ---: | ---: | ---: |")
-    for spec in args.encoders.split(","):
-        encoder = make_encoder(spec, args.lite0_weights)
+    for spec, encoder in encoders:
         fx, ms = features(encoder, fit)
         tx, _ = features(encoder, test)
         for part, cols in (("RGB", slice(0, encoder.rgb_dim)), ("RGB + depth", slice(None))):
