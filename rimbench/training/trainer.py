@@ -95,7 +95,9 @@ class TrainConfig:
 
 TRAIN_CONFIGS = {
     "paper": TrainConfig(),
-    "cpu-small": TrainConfig(model="cpu-small", epochs=6, batch=16, window=64, lr=1e-3, warmup=100),
+    # 18 epochs: at 6 every model's validation loss was still falling, and the objectnav-tiago
+    # GRU gained +0.09 val SR from the extra 12 (docs/finding-objects.md, "Training longer")
+    "cpu-small": TrainConfig(model="cpu-small", epochs=18, batch=16, window=64, lr=1e-3, warmup=100),
     "tiny": TrainConfig(model="tiny", epochs=40, batch=4, window=16, lr=1e-2, warmup=5, val_fraction=0.0),
 }
 
@@ -733,7 +735,8 @@ def _check_resume(out: Path, info: dict, resume: bool, config_types: dict) -> No
             old[key] = _with_defaults(old.get(key) or {}, cls)
         for key in ("policy", "train_config", "model_config"):
             if old.get(key) != info[key]:
-                raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's")
+                raise RimbenchError(f"{out}: cannot resume, its {key} differs from this run's"
+                                    f"{_differences(old.get(key), info[key])}")
         # the global batch is world x batch episodes: another world would change the run
         was, now = (old.get("hardware") or {}).get("world_size", 1), info["hardware"]["world_size"]
         if was != now:
@@ -743,6 +746,16 @@ def _check_resume(out: Path, info: dict, resume: bool, config_types: dict) -> No
     elif not resume and (out / "last.safetensors").exists():
         raise RimbenchError(f"{out} already holds a training run; pass --resume to continue it "
                             f"or pick another --out")
+
+
+def _differences(was, now) -> str:
+    """' (epochs: 6 in the run, 18 now)' for two config dicts; '' for other values. Names the
+    fields, so a run begun under an older default (cpu-small's 6 epochs) says what to pass."""
+    if not (isinstance(was, dict) and isinstance(now, dict)):
+        return f" ({was!r} in the run, {now!r} now)"
+    fields = [f"{k}: {was.get(k)!r} in the run, {now.get(k)!r} now"
+              for k in sorted(set(was) | set(now)) if was.get(k) != now.get(k)]
+    return f" ({'; '.join(fields)})"
 
 
 def _optimiser(model, tcfg: TrainConfig, train_seqs: list[Sequence], world: int = 1):

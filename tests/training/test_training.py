@@ -233,6 +233,9 @@ def test_resume_refuses_another_architecture(demo_dir, tmp_path):
     with pytest.raises(RimbenchError, match="model_config"):
         train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=1, resume=True,
               model_overrides={"map_h": 1, "map_w": 1})
+    # another epoch count (a run begun under an older default) names the field and both values
+    with pytest.raises(RimbenchError, match="train_config differs .*epochs: 1 in the run, 2 now"):
+        train("rim", demo_dir, tmp_path / "r", config="tiny", progress=False, epochs=2, resume=True)
     # a run recorded before later options existed (their defaults are off) still resumes
     info_path = tmp_path / "r" / "train.json"
     info = json.loads(info_path.read_text())
