@@ -749,8 +749,8 @@ def _check_resume(out: Path, info: dict, resume: bool, config_types: dict) -> No
 
 
 def _differences(was, now) -> str:
-    """' (epochs: 6 in the run, 18 now)' for two config dicts; '' for other values. Names the
-    fields, so a run begun under an older default (cpu-small's 6 epochs) says what to pass."""
+    """' (epochs: 6 in the run, 18 now)' for two config dicts, ' ('rim' in the run, 'gru' now)'
+    for other values: a run begun under an older default (cpu-small's 6 epochs) says what to pass."""
     if not (isinstance(was, dict) and isinstance(now, dict)):
         return f" ({was!r} in the run, {now!r} now)"
     fields = [f"{k}: {was.get(k)!r} in the run, {now.get(k)!r} now"
