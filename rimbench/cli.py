@@ -786,6 +786,7 @@ main.add_command(serve_command)
 main.add_command(export_command)
 from rimbench.training.study_commands import camera_study as camera_study_command  # noqa: E402
 main.add_command(camera_study_command)
+main.add_command(camera_study_command, name="study")   # the general name: not only cameras
 
 if __name__ == "__main__":  # pragma: no cover
     main()

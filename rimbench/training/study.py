@@ -82,7 +82,7 @@ DAGGER_DEFAULTS = {"rounds": 0, "episodes": 400, "per_house": 10, "expert": "exp
 EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0,
                  "cross_episodes": None}
 VARIANT_KEYS = ("name", "benchmark", "robot", "camera", "agent_pose", "depth_noise",
-                "lidar_guard", "reference")
+                "lidar_guard", "policy", "model", "seed", "reference")
 CAMERA_KEYS = tuple(sorted({f.name for f in dataclasses.fields(CameraSpec)} - {"robot"}
                            | {"preset"}))
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")   # a folder name
@@ -95,7 +95,8 @@ _KINDS = {str: "a string", int: "an integer", float: "a number", bool: "true or 
 @dataclass(frozen=True)
 class Variant:
     """One row of the study: its camera (Benchmark.camera's keywords and the CameraSpec they
-    resolve to on its benchmark), pose input, lidar guard and reference numbers."""
+    resolve to on its benchmark), pose input, lidar guard, the model it trains where it is
+    not the recipe's (policy, ModelConfig overrides, training seed) and reference numbers."""
 
     name: str
     benchmark: str                 # name or TOML path, as the study file gives it
@@ -106,6 +107,15 @@ class Variant:
     lidar_guard: float             # m; 0: off (or the robot has no lidar)
     has_lidar: bool
     reference: dict                # {"success"|"spl"|"soft_spl": percent, "source": text}
+    policy: str | None = None      # None: the recipe's
+    model: dict = dataclasses.field(default_factory=dict)   # over the recipe's model overrides
+    seed: int | None = None        # training seed; None: the recipe's
+
+    def trains(self, recipe: dict) -> dict:
+        """The recipe's policy, model overrides and seed with this variant's over them."""
+        model = {**recipe["model"], **self.model, **({} if self.agent_pose else {"agent_pose": False})}
+        return {"policy": self.policy or recipe["policy"], "model": model,
+                "seed": recipe["seed"] if self.seed is None else self.seed}
 
 
 @dataclass(frozen=True)
@@ -194,7 +204,7 @@ def load_study(path: str | Path) -> Study:
     demos, source_robot = _demos(check, raw.get("demos", {}), benchmark)
     recipe = _recipe(check, raw["recipe"])
     evaluation = _evaluation(check, raw.get("eval", {}))
-    variants = _variants(check, raw["variants"], benchmark, demos, source_robot)
+    variants = _variants(check, raw["variants"], benchmark, demos, source_robot, recipe)
     out = Path(check.value(raw, "out", "", (str,), f"runs/camera-study/{name}"))
     return Study(path=path, name=name, description=check.value(raw, "description", "", (str,), ""),
                  benchmark=benchmark, out=out, cross=check.value(raw, "cross", "", (bool,), False),
@@ -266,10 +276,7 @@ def _recipe(check: _Checker, table) -> dict:
     blind = check.value(table, "blind", "recipe", (str,), "keep")
     if blind not in ("keep", "mask", "drop"):
         check.fail("recipe.blind", f"{blind!r}: expected keep, mask or drop")
-    model = dict(check.table(table.get("model", {}), "recipe.model",
-                             {f.name for f in dataclasses.fields(ModelConfig)} - {"agent_pose"}))
-    if "agent_pose" in table.get("model", {}):
-        check.fail("recipe.model.agent_pose", "the pose input is per variant (agent_pose)")
+    model = _model_overrides(check, table.get("model", {}), "recipe.model")
     if check.value(table, "goal_detector", "recipe", (bool,), False):
         model["goal_detector"] = True
     recipe = {"policy": policy, "config": config, "blind": blind, "model": model,
@@ -291,6 +298,14 @@ def _recipe(check: _Checker, table) -> dict:
     recipe["inference"] = inference
     recipe["dagger"] = _dagger(check, table.get("dagger", {}))
     return recipe
+
+
+def _model_overrides(check: _Checker, table, key: str) -> dict:
+    """A [model] table: ModelConfig fields and values, but not agent_pose (a variant's key)."""
+    model = dict(check.table(table, key, {f.name for f in dataclasses.fields(ModelConfig)}))
+    if "agent_pose" in model:
+        check.fail(f"{key}.agent_pose", "the pose input is per variant (agent_pose)")
+    return model
 
 
 def _dagger(check: _Checker, table) -> dict:
@@ -325,7 +340,7 @@ def _evaluation(check: _Checker, table) -> dict:
 
 
 def _variants(check: _Checker, entries, benchmark: str, demos: dict,
-              source_robot: str | None) -> tuple[Variant, ...]:
+              source_robot: str | None, recipe: dict) -> tuple[Variant, ...]:
     if not isinstance(entries, list) or not entries:
         check.fail("variants", "a list of [[variants]] tables, at least one")
     variants, names = [], set()
@@ -337,6 +352,8 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
         if variant.robot != source_robot and demos["collect"] is None:
             check.fail(f"variants[{i}]", f"its robot {variant.robot} is not the demo source's "
                        f"({source_robot}): give a [demos.collect] table to collect demos for it")
+        if recipe["inference"]["stop_gate"] > 0 and not variant.trains(recipe)["model"].get("goal_detector"):
+            check.fail(f"variants[{i}].model.goal_detector", "recipe.inference.stop_gate needs it true")
         variants.append(variant)
     return tuple(variants)
 
@@ -361,10 +378,16 @@ def _variant(check: _Checker, entry, where: str, study_benchmark: str) -> Varian
     guard = float(check.within(guard or 0.0, f"{where}.lidar_guard", 0.0, 10.0, "in 0..10 m"))
     if guard > 0 and not has_lidar:
         check.fail(f"{where}.lidar_guard", f"robot {bench.robot} has no lidar")
+    policy = check.value(entry, "policy", where, (str,))
+    if policy is not None and policy not in model_kinds():
+        check.fail(f"{where}.policy", f"{policy!r}: expected one of {', '.join(model_kinds())}")
     return Variant(name=name, benchmark=benchmark, robot=bench.robot, camera=camera, spec=spec,
                    agent_pose=check.value(entry, "agent_pose", where, (bool,), True),
                    lidar_guard=guard, has_lidar=has_lidar,
-                   reference=_reference(check, entry.get("reference", {}), f"{where}.reference"))
+                   reference=_reference(check, entry.get("reference", {}), f"{where}.reference"),
+                   policy=policy, model=_model_overrides(check, entry.get("model", {}), f"{where}.model"),
+                   seed=check.within(check.value(entry, "seed", where, (int,)), f"{where}.seed",
+                                     0, math.inf, ">= 0"))
 
 
 def _variant_camera(check: _Checker, table, where: str, bench: Benchmark,
@@ -451,9 +474,11 @@ class _Stages:
 class _StudyRun:
     """The stages of one study in its out folder; `log` gets a line per stage done or skipped."""
 
-    def __init__(self, study: Study, out: Path, workers: int, progress: bool, log):
+    def __init__(self, study: Study, out: Path, workers: int, progress: bool, log,
+                 selected: tuple[Variant, ...]):
         self.study, self.out, self.workers, self.progress, self.log = study, out, workers, progress, log
         self.stages = _Stages(out)
+        self.selected = selected   # the variants whose demos, train, eval and cross run now
 
     def _stage(self, key: str, spec: dict, work, redo_on_change: bool = False) -> dict:
         """Skip a finished stage, else run work() -> outputs and record it finished; a stage
@@ -469,7 +494,7 @@ class _StudyRun:
     # -- demos
     def demos(self) -> None:
         sources = {}
-        for variant in self.study.variants:
+        for variant in self.selected:
             if variant.robot not in sources:
                 sources[variant.robot] = self._source(variant)
             self._variant_demos(variant, sources[variant.robot])
@@ -524,7 +549,7 @@ class _StudyRun:
 
     # -- train
     def train(self) -> None:
-        for variant in self.study.variants:
+        for variant in self.selected:
             self._train_variant(variant)
 
     def _train_variant(self, variant: Variant) -> None:
@@ -532,24 +557,25 @@ class _StudyRun:
         a collection under the variant's camera, and a new run trains on every folder so far."""
         recipe, dagger = self.study.recipe, self.study.recipe["dagger"]
         folders = [self.stages.need(f"demos-{variant.name}", "demos")["demos"]]
-        model = {**recipe["model"], **({} if variant.agent_pose else {"agent_pose": False})}
+        trains = variant.trains(recipe)
         checkpoint = None
         for round_ in range(dagger["rounds"] + 1):
             if round_ > 0:
                 folders.append(self._dagger_round(variant, round_, checkpoint))
             run = self.out / "train" / variant.name / f"round-{round_}"
-            spec = {"recipe": {k: v for k, v in recipe.items() if k not in ("inference", "dagger")},
-                    "model": model, "demos": list(folders)}
+            spec = {"recipe": {**{k: v for k, v in recipe.items() if k not in ("inference", "dagger")},
+                               "policy": trains["policy"], "seed": trains["seed"]},
+                    "model": trains["model"], "demos": list(folders)}
             checkpoint = self._stage(f"train-{variant.name}-round-{round_}", spec,
-                                     lambda: self._fit(run, folders, model))["checkpoint"]
+                                     lambda: self._fit(run, folders, trains))["checkpoint"]
 
-    def _fit(self, run: Path, folders: list[str], model: dict) -> dict:
+    def _fit(self, run: Path, folders: list[str], trains: dict) -> dict:
         recipe = self.study.recipe
         overrides = {k: recipe[k] for k in ("epochs", "batch") if recipe[k] is not None}
-        best = train(recipe["policy"], folders if len(folders) > 1 else folders[0], run,
-                     config=recipe["config"], model_overrides=model, resume=True,
+        best = train(trains["policy"], folders if len(folders) > 1 else folders[0], run,
+                     config=recipe["config"], model_overrides=trains["model"], resume=True,
                      command=f"rimbench camera-study {self.study.path}", progress=self.progress,
-                     threads=recipe["threads"], seed=recipe["seed"], blind=recipe["blind"],
+                     threads=recipe["threads"], seed=trains["seed"], blind=recipe["blind"],
                      goal_swap=recipe["goal_swap"], **overrides)
         return {"checkpoint": str(best)}
 
@@ -575,14 +601,14 @@ class _StudyRun:
 
     # -- eval and cross
     def eval(self) -> None:
-        for variant in self.study.variants:
+        for variant in self.selected:
             self._evaluate(variant, variant, self.out / "eval" / variant.name, f"eval-{variant.name}")
 
     def cross(self) -> None:
         if not self.study.cross:
             self.log("cross: the study has cross = false; nothing to do")
             return
-        for trained in self.study.variants:
+        for trained in self.selected:
             for on in self.study.variants:
                 if on is not trained:
                     name = f"{trained.name}-on-{on.name}"
@@ -603,7 +629,7 @@ class _StudyRun:
                 "camera": on.spec.to_dict(), "eval": e, "policy_kwargs": kwargs}
 
         def work():
-            evaluate(self.study.recipe["policy"], benchmark=on.benchmark, split=e["split"],
+            evaluate(trained.trains(self.study.recipe)["policy"], benchmark=on.benchmark, split=e["split"],
                      episodes=e["episodes"], workers=self.workers, camera=on.camera, seed=e["seed"],
                      out=folder, episode_file=e["episode_file"], plots=e["plots"],
                      progress=self.progress, policy_kwargs=kwargs,
@@ -615,7 +641,13 @@ class _StudyRun:
 
     # -- report
     def report(self) -> None:
-        """The tables, plot and leaderboard, redone when a run they read has changed."""
+        """The tables, plot and leaderboard, redone when a run they read has changed; while
+        another process still runs other variants (`variants=`), it waits for their evals."""
+        missing = [v.name for v in self.study.variants
+                   if not (self.stages.dir / f"eval-{v.name}.json").is_file()]
+        if missing and len(self.selected) < len(self.study.variants):
+            self.log(f"report: waits for the eval of {', '.join(missing)}")
+            return
         runs = {v.name: self.stages.need(f"eval-{v.name}", "eval")["run"] for v in self.study.variants}
         inputs = list(runs.values())
         if self.study.cross:
@@ -626,7 +658,7 @@ class _StudyRun:
         self._stage("report", spec, lambda: self._write_report(runs), redo_on_change=True)
 
     def _write_report(self, runs: dict) -> dict:
-        rows = [_row(v, _run_records(runs[v.name])) for v in self.study.variants]
+        rows = [_row(v, _run_records(runs[v.name]), self.study.recipe) for v in self.study.variants]
         atomic_write_text(self.out / "table.md", table_markdown(self.study, rows))
         atomic_write_text(self.out / "table.csv", table_csv(rows))
         cross = self._cross_cells(runs) if self.study.cross else None
@@ -688,13 +720,20 @@ def _run_records(run: str) -> list[dict]:
 
 
 def run_study(study: str | Path | Study, out: str | Path | None = None, stages=STAGES,
-              workers: int = 1, progress: bool = True, log=print) -> Path:
+              workers: int = 1, progress: bool = True, log=print, variants=None) -> Path:
     """Run (or resume) the stages of a study, in order; -> the study folder.
 
     `out`: the study folder (default: the file's `out`, else runs/camera-study/NAME);
     `stages`: the stages to run now (each reads the finished outputs of the earlier ones);
-    `workers`: processes for demo rendering and evaluation."""
+    `workers`: processes for demo rendering and evaluation; `variants`: names of the
+    variants to run now (default all), so that processes can share a study's variants."""
     study = study if isinstance(study, Study) else load_study(study)
+    names = [v.name for v in study.variants]
+    unknown = [n for n in variants or () if n not in names]
+    if unknown:
+        raise RimbenchError(f"{study.path}: no variant named {', '.join(unknown)}; it has "
+                            f"{', '.join(names)}")
+    selected = tuple(v for v in study.variants if not variants or v.name in variants)
     unknown = [s for s in stages if s not in STAGES]
     if unknown:
         raise RimbenchError(f"unknown stage(s) {', '.join(unknown)}; expected {', '.join(STAGES)}")
@@ -703,7 +742,7 @@ def run_study(study: str | Path | Study, out: str | Path | None = None, stages=S
     out = Path(out) if out is not None else study.out
     check_writable(out, what="study folder")
     out.mkdir(parents=True, exist_ok=True)
-    runner = _StudyRun(study, out, int(workers), progress, log)
+    runner = _StudyRun(study, out, int(workers), progress, log, selected)
     for stage in STAGES:
         if stage in stages:
             getattr(runner, stage)()
@@ -730,7 +769,17 @@ def house_cluster_ci(records: list[dict], n_boot: int = 2000, seed: int = 0) -> 
         {"episodes": result["episodes"], "houses": result["houses"]}
 
 
-def _row(variant: Variant, records: list[dict]) -> dict:
+def _model_label(variant: Variant, recipe: dict) -> str:
+    """'rim', 'rim map_h=1 map_w=1', 'gru seed 1': the variant's policy and what it changes."""
+    trains = variant.trains(recipe)
+    parts = [trains["policy"]] + [f"{k}={str(v).lower() if isinstance(v, bool) else v}"
+                                  for k, v in sorted(variant.model.items())]
+    if variant.seed is not None:
+        parts.append(f"seed {variant.seed}")
+    return " ".join(parts)
+
+
+def _row(variant: Variant, records: list[dict], recipe: dict) -> dict:
     spec = variant.spec
     guard = f"{variant.lidar_guard:g} m" if variant.lidar_guard else \
         ("off" if variant.has_lidar else "no lidar")
@@ -738,8 +787,9 @@ def _row(variant: Variant, records: list[dict]) -> dict:
             "height_m": spec.height_m, "hfov_deg": spec.hfov_deg, "vfov_deg": round(spec.vfov, 2),
             "width": spec.width, "height": spec.height, "tilt_deg": spec.tilt_deg,
             "noise": spec.noise, "agent_pose": variant.agent_pose, "lidar_guard": guard,
-            "camera": spec.label(), "reference": variant.reference, "records": records,
-            "stats": house_cluster_ci(records)}
+            "camera": spec.label(), "model": _model_label(variant, recipe),
+            "changes_model": bool(variant.policy or variant.model or variant.seed is not None),
+            "reference": variant.reference, "records": records, "stats": house_cluster_ci(records)}
 
 
 def _number(value: float) -> str:
@@ -753,7 +803,10 @@ def _ci(stat: dict) -> str:
 def table_markdown(study: Study, rows: list[dict]) -> str:
     """table.md: Table 4's layout, a row per variant; paired differences from the first row."""
     has_reference = any(r["reference"] for r in rows)
-    head = ["Variant", "Robot", "Camera height", "FoV (H x V)", "Image", "Tilt", "Depth noise",
+    # a Model column where some variant trains another model than the recipe's
+    has_model = any(r["changes_model"] for r in rows)
+    head = ["Variant"] + ["Model"] * has_model + [
+            "Robot", "Camera height", "FoV (H x V)", "Image", "Tilt", "Depth noise",
             "Agent pose", "Lidar guard", "Episodes", "SR", "SPL", "SoftSPL"]
     if has_reference:
         head += ["Reference SR / SPL / SoftSPL"]
@@ -761,11 +814,11 @@ def table_markdown(study: Study, rows: list[dict]) -> str:
              f"SR, SPL and SoftSPL in percent; 95% bootstrap CIs over houses in brackets "
              f"(`{study.evaluation['split']}` split, recipe `{study.recipe['policy']}` "
              f"`{study.recipe['config']}`).", "",
-             "| " + " | ".join(head) + " |", "|" + "---|" * 9 + "---:|" * 4
+             "| " + " | ".join(head) + " |", "|" + "---|" * (9 + has_model) + "---:|" * 4
              + ("---|" if has_reference else "")]
     for r in rows:
         s = r["stats"]
-        cells = [r["variant"], r["robot"],
+        cells = [r["variant"]] + [r["model"]] * has_model + [r["robot"],
                  f"{r['height_m']:.2f} m" if r["height_m"] is not None else "mount",
                  f"{_number(r['hfov_deg'])}x{_number(r['vfov_deg'])}", f"{r['width']}x{r['height']}",
                  _number(r["tilt_deg"]), r["noise"], "given" if r["agent_pose"] else "discarded",
@@ -800,8 +853,8 @@ def _differences(rows: list[dict]) -> list[str]:
 
 
 def table_csv(rows: list[dict]) -> str:
-    fields = ["variant", "robot", "benchmark", "height_m", "hfov_deg", "vfov_deg", "width",
-              "height", "tilt_deg", "noise", "agent_pose", "lidar_guard", "camera"]
+    fields = ["variant", "model", "robot", "benchmark", "height_m", "hfov_deg", "vfov_deg",
+              "width", "height", "tilt_deg", "noise", "agent_pose", "lidar_guard", "camera"]
     header = fields + ["episodes", "houses"]
     for key, label in METRICS:
         header += [label.lower(), f"{label.lower()}_ci_low", f"{label.lower()}_ci_high"]

@@ -196,6 +196,15 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
     result = CliRunner().invoke(camera_study, [str(bad)])
     assert result.exit_code == 2 and result.output.count("\n") == 1
     assert result.output.startswith(f"rimbench: error: {bad}: eval.episodes:")
+    # a variant's model
+    low = 'name = "low"'
+    assert ": variants[0].policy: 'lstm': expected one of" in error(
+        VARIANTS.replace(low, low + '\npolicy = "lstm"'))
+    assert ": variants[0].model.agent_pose: the pose input is per variant" in error(
+        VARIANTS.replace(low, low + "\nmodel = { agent_pose = true }"))
+    assert ": variants[0].model.goal_detector: recipe.inference.stop_gate needs it true" in error(
+        VARIANTS.replace(low, low + "\nmodel = { goal_detector = false }"))
+    assert ": variants[0].seed: -1 must be >= 0" in error(VARIANTS.replace(low, low + "\nseed = -1"))
 
 
 def test_the_shipped_studies_load_with_the_papers_cameras():
@@ -213,3 +222,68 @@ def test_the_shipped_studies_load_with_the_papers_cameras():
         {("tiago_dual", "d435", 0.5)}
     assert [v.spec.label() for v in tiago.variants] == \
         ["1.20 m 55x42 160x120 d435", "1.20 m 55x42 160x120 tilt -20 d435"]
+
+
+MODEL_VARIANTS = """
+[[variants]]
+name = "gru"
+
+[[variants]]
+name = "rim-1x1"
+policy = "rim"
+model = { map_h = 1, map_w = 1, aux_map = false }
+seed = 1
+reference = { sr = 45.74, spl = 14.94, soft_spl = 19.54, source = "RIM Table 2" }
+"""
+
+
+def test_model_variants_train_their_own_model_in_processes_of_their_own(study):
+    # the paper's Tables 1-3 are variants of the model, not the camera; two processes
+    # (`--variant`) can share a study's variants, and the report waits for both
+    root = study["root"]
+    path = root / "models.toml"
+    path.write_text(study_text(study["bench"], study["episodes"], study["source"], study["encoder"],
+                               variants=MODEL_VARIANTS).replace("cross = true", "cross = false"))
+    out, lines = root / "models", []
+    run_study(path, out=out, progress=False, log=lines.append, variants=("rim-1x1",))
+    assert "report: waits for the eval of gru" in lines and not (out / "table.md").exists()
+    assert not (out / "train" / "gru").exists()
+    info = json.loads((out / "train" / "rim-1x1" / "round-0" / "train.json").read_text())
+    assert info["policy"] == "rim" and info["train_config"]["seed"] == 1
+    assert (info["model_config"]["map_h"], info["model_config"]["map_w"]) == (1, 1)
+    assert info["model_config"]["aux_map"] is False and info["model_config"]["goal_detector"] is True
+    assert json.loads((out / "eval" / "rim-1x1" / "run.json").read_text())["policy_spec"] == "rim"
+    result = CliRunner().invoke(camera_study, [str(path), "--out", str(out), "--variant", "gru"])
+    assert result.exit_code == 0, result.output
+    assert "train-rim-1x1-round-0: done" not in result.output   # not its variant: not touched
+    gru = json.loads((out / "train" / "gru" / "round-0" / "train.json").read_text())
+    assert gru["policy"] == "gru" and gru["train_config"]["seed"] == 0
+    table = (out / "table.md").read_text()
+    assert "| Variant | Model | Robot |" in table
+    assert "| rim-1x1 | rim aux_map=false map_h=1 map_w=1 seed 1 | habitat_agent |" in table
+    assert [r["model"] for r in csv.DictReader((out / "table.csv").open())] == \
+        ["gru", "rim aux_map=false map_h=1 map_w=1 seed 1"]
+    with pytest.raises(RimbenchError, match=r"models\.toml: no variant named rim-3x3; it has gru, rim-1x1"):
+        run_study(path, out=out, variants=("rim-3x3",), progress=False, log=lambda line: None)
+
+
+def test_the_shipped_model_studies_are_the_papers_tables():
+    root = Path(__file__).resolve().parents[2] / "studies"
+    tables = load_study(root / "rim-tables.toml")
+    trains = {v.name: v.trains(tables.recipe) for v in tables.variants}
+    assert {n: t["policy"] for n, t in trains.items() if t["policy"] != "rim"} == \
+        {"gru": "gru", "episodic": "episodic"}
+    assert (trains["rim-1x1"]["model"]["map_h"], trains["rim-5x5"]["model"]["map_w"]) == (1, 5)
+    assert trains["rim-no-map-positions"]["model"]["map_positions"] is False
+    assert trains["rim-no-agent-pose"]["model"]["agent_pose"] is False
+    aux = {n: tuple(t["model"].get(f"aux_{a}", True) for a in ("visual", "map", "semantic"))
+           for n, t in trains.items()}
+    assert aux["rim"] == (True, True, True) and aux["rim-no-aux"] == (False, False, False)
+    assert aux["rim-visual-semantic"] == (True, False, True) and aux["rim-map"] == (False, True, False)
+    assert all(t["model"]["goal_detector"] for t in trains.values())
+    assert tables.evaluation["split"] == "val" and tables.demos["collect"]["inside_steps"] == 2
+    main = load_study(root / "main-comparison.toml")
+    assert main.evaluation["split"] == "val-large"
+    assert sorted((t["policy"], t["seed"]) for t in (v.trains(main.recipe) for v in main.variants)) == \
+        sorted((p, s) for p in ("rim", "gru", "episodic") for s in (0, 1, 2))
+    assert main.recipe == tables.recipe and main.demos == tables.demos
