@@ -1,8 +1,9 @@
-"""Camera studies: `rimbench camera-study STUDY.toml` (docs/camera-study.md).
+"""Studies: `rimbench study STUDY.toml`, also `rimbench camera-study` (docs/camera-study.md).
 
 A study file names a benchmark, a shared demo source, a policy recipe, an evaluation and a
 list of variants (camera, robot through its benchmark, agent pose given or not, depth noise,
-lidar guard). `run_study` takes every variant through five stages:
+lidar guard; or the model: another policy, ModelConfig fields, the training seed, as in the
+RIM paper's Tables 1-3). `run_study` takes every variant through five stages:
 
 - demos:  the shared demonstrations re-rendered with the variant's camera at their recorded
           poses (`refeature_demos`: the RIM paper's protocol for Table 4, which replayed the
@@ -517,7 +518,7 @@ class _StudyRun:
                           expert=c["expert"], workers=self.workers, per_house=c["per_house"],
                           encoder=c["encoder"], seed=c["seed"], perturb=c["perturb"],
                           face_goal=c["face_goal"], inside_steps=c["inside_steps"],
-                          progress=self.progress, command=f"rimbench camera-study {self.study.path}")
+                          progress=self.progress, command=f"rimbench study {self.study.path}")
             return {"demos": str(folder)}
 
         spec = {"benchmark": benchmark, "collect": c, "folder": str(folder)}
@@ -541,7 +542,7 @@ class _StudyRun:
                 return {"demos": source, "rerendered": False}
             made = refeature_demos(source, folder, encoder=demos["encoder"], workers=self.workers,
                                    seed=demos["seed"], camera=variant.camera, progress=self.progress,
-                                   command=f"rimbench camera-study {self.study.path}")
+                                   command=f"rimbench study {self.study.path}")
             _check_camera(folder, CameraSpec.from_dict(made.config.camera), variant)
             return {"demos": str(folder), "rerendered": True}
 
@@ -574,7 +575,7 @@ class _StudyRun:
         overrides = {k: recipe[k] for k in ("epochs", "batch") if recipe[k] is not None}
         best = train(trains["policy"], folders if len(folders) > 1 else folders[0], run,
                      config=recipe["config"], model_overrides=trains["model"], resume=True,
-                     command=f"rimbench camera-study {self.study.path}", progress=self.progress,
+                     command=f"rimbench study {self.study.path}", progress=self.progress,
                      threads=recipe["threads"], seed=trains["seed"], blind=recipe["blind"],
                      goal_swap=recipe["goal_swap"], **overrides)
         return {"checkpoint": str(best)}
@@ -594,7 +595,7 @@ class _StudyRun:
                           per_house=d["per_house"], encoder=self.study.demos["encoder"],
                           learner=learner, expert_share=d["expert_share"], skip_houses=skip,
                           camera=variant.camera, progress=self.progress,
-                          command=f"rimbench camera-study {self.study.path}")
+                          command=f"rimbench study {self.study.path}")
             return {"demos": str(folder)}
 
         return self._stage(f"dagger-{variant.name}-{round_}", spec, work)["demos"]

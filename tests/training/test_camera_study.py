@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from rimbench.cli import main
 from rimbench.errors import RimbenchError
 from rimbench.tasks.results import read_episode_results
 from rimbench.training.demos import DemoSet, collect_demos
@@ -209,6 +210,7 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
 
 def test_the_shipped_studies_load_with_the_papers_cameras():
     assert COMMAND_STAGES == STAGES
+    assert main.commands["study"] is main.commands["camera-study"] is camera_study
     root = Path(__file__).resolve().parents[2] / "studies"
     table4 = load_study(root / "table4.toml")
     assert [v.spec.label() for v in table4.variants] == \
