@@ -35,6 +35,17 @@ def data_path(folder: str, *parts: str) -> Path:
     return data_root().joinpath(folder, *parts)
 
 
+def recorded_path(path: Path | str) -> str:
+    """`path` as a record (run.json, summary.json) names it: a shipped file relative to the
+    data root ("tasks/objectnav-habitat.toml"), so that records do not name the machine's
+    checkout; any other path as given."""
+    path = Path(path)
+    try:
+        return path.resolve().relative_to(data_root().resolve()).as_posix()
+    except (ValueError, RimbenchError):
+        return str(path)
+
+
 def cache_dir() -> Path:
     """Root of rimbench's on-disk caches ($RIMBENCH_CACHE, default ~/.cache/rimbench)."""
     root = os.environ.get("RIMBENCH_CACHE")

@@ -17,6 +17,7 @@ from typing import Any
 import rimbench
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, file_sha256
+from rimbench.resources import recorded_path
 from rimbench.sim.camera import CameraSpec
 from rimbench.tasks.benchmark import Benchmark, recorded_camera
 from rimbench.tasks.episodes import EpisodeSet
@@ -49,14 +50,14 @@ def new_run_info(benchmark: Benchmark, split: str, episode_set: EpisodeSet, epis
     """run.json's content before the policy is built (record_policy adds its name, weights).
     `shard`: {"index": i, "count": n, "episodes": N} of a `--shard i/n` run, shard i of the
     N episodes selected (rimbench.tasks.distributed.shard_items)."""
-    info = {"benchmark": benchmark.name, "benchmark_file": str(benchmark.path),
+    info = {"benchmark": benchmark.name, "benchmark_file": recorded_path(benchmark.path),
             "task": {"robot": benchmark.robot, "forward_step": benchmark.forward_step,
                      "turn_angle_deg": benchmark.turn_angle_deg,
                      "tilt_angle_deg": benchmark.tilt_angle_deg,
                      "max_steps": benchmark.max_steps,
                      "success_distance": benchmark.success_distance},
             "split": split, "episode_set_version": episode_set.version,
-            "episode_set_hash": file_sha256(episode_path), "episode_file": str(episode_path),
+            "episode_set_hash": file_sha256(episode_path), "episode_file": recorded_path(episode_path),
             "episodes_in_split": len(episode_set.episodes),
             "policy_spec": str(policy), "policy_kwargs": jsonable(policy_kwargs),
             "camera": jsonable(camera.to_dict()), "seed": int(seed),

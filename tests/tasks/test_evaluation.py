@@ -280,3 +280,20 @@ def test_oracle_stop_ends_the_episode_in_the_success_region(setup, full_run):
         run(setup, own, oracle_stop=True, policy="WanderingOracle")
     with pytest.raises(RimbenchError, match="cannot withhold its own stop"):
         run(setup, setup["root"] / "oracle-own", oracle_stop=True)
+
+
+def test_records_name_shipped_files_relative_to_the_data_root(setup, tmp_path):
+    """run.json must not name this machine's checkout: a shipped benchmark file is recorded
+    as tasks/NAME.toml (a user's own file keeps the path it was given)."""
+    from rimbench.resources import recorded_path
+    from rimbench.tasks.runs import new_run_info
+
+    shipped = get_benchmark("objectnav-habitat")
+    assert recorded_path(shipped.path) == "tasks/objectnav-habitat.toml"
+    assert recorded_path(shipped.episode_file("val")) == "tasks/episodes/objectnav-habitat/val.json.gz"
+    assert recorded_path(setup["benchmark"]) == setup["benchmark"]
+    episodes = EpisodeSet.load(shipped.episode_file("val"))
+    info = new_run_info(shipped, "val", episodes, shipped.episode_file("val"), "random", {},
+                        shipped.camera(), 0, False)
+    assert info["benchmark_file"] == "tasks/objectnav-habitat.toml"
+    assert not Path(info["episode_file"]).is_absolute()
