@@ -317,6 +317,10 @@ def episodes_check(benchmark_name, split, houses, full):
 @click.option("--stop-gate", type=float, default=None,
               help="rim/gru/episodic trained with --goal-detector: take the argmax stop only "
                    "while the detector gives P(goal in view) at least this (default 0: off)")
+@click.option("--stop-area", type=float, default=None,
+              help="rim/gru/episodic trained with --goal-detector: take the argmax stop only "
+                   "while the detector puts the goal's pixel fraction at least this (a near goal "
+                   "fills more of the frame; default 0: off)")
 @click.option("--sample/--argmax", default=None,
               help="rim/gru/episodic: draw each move from the policy's distribution (as Habitat-web's "
                    "evaluation does; stop stays the argmax's; seeded per episode), or take the argmax "
@@ -341,8 +345,8 @@ def episodes_check(benchmark_name, split, houses, full):
 @user_errors
 def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard,
         policy_in_workers, seed, out,
-        episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, sample,
-        sample_stop, no_reversal, oracle_stop, camera_mismatch, base, camera):
+        episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, stop_area,
+        sample, sample_stop, no_reversal, oracle_stop, camera_mismatch, base, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -353,7 +357,8 @@ def run(policy, benchmark_name, split, episode_count, workers, backend, address,
     resolve_camera_options(benchmark.camera, camera)   # a bad option is refused here, by its name
     policy_kwargs = {k: v for k, v in (("checkpoint", checkpoint), ("lidar_guard", lidar_guard),
                                        ("stop_threshold", stop_threshold),
-                                       ("stop_gate", stop_gate), ("sample", sample),
+                                       ("stop_gate", stop_gate), ("stop_area", stop_area),
+                                       ("sample", sample),
                                        ("sample_stop", sample_stop), ("no_reversal", no_reversal))
                    if v is not None}
     summary = evaluate(policy, benchmark=benchmark, split=split, episodes=episode_count,
@@ -612,7 +617,7 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--export-inference", default=None, metavar="RULES",
               help="with --export: the inference rules the export recommends to `run`, e.g. "
                    "'sample,stop_gate=0.5' (rules: sample, sample_stop, no_reversal, stop_gate, "
-                   "stop_threshold, lidar_guard)")
+                   "stop_area, stop_threshold, lidar_guard)")
 @click.option("--finetune", "finetune_from", type=click.Path(dir_okay=False), default=None,
               metavar="CKPT",
               help="fine-tune this checkpoint (its model and config) on --demos: a demo folder "
@@ -752,14 +757,14 @@ def parse_inference_rules(text: str) -> dict:
             if value and value.lower() not in ("true", "false"):
                 raise RimbenchError(f"--export-inference {item!r}: {name} takes no value (or true/false)")
             rules[name] = value.lower() != "false"
-        elif name in ("stop_gate", "stop_threshold", "lidar_guard"):
+        elif name in ("stop_gate", "stop_area", "stop_threshold", "lidar_guard"):
             try:
                 rules[name] = float(value)
             except ValueError:
                 raise RimbenchError(f"--export-inference {item!r}: {name} needs a number") from None
         else:
             raise RimbenchError(f"--export-inference {item!r}: unknown rule {name!r} (sample, "
-                                f"sample_stop, no_reversal, stop_gate, stop_threshold, lidar_guard)")
+                                f"sample_stop, no_reversal, stop_gate, stop_area, stop_threshold, lidar_guard)")
     return rules
 
 

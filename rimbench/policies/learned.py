@@ -16,6 +16,10 @@ goal, previous action and step index, take the best action the rules allow
 - `stop_threshold=tau` (0: plain argmax) takes an argmax stop only with softmax mass >= tau;
 - `stop_gate=g` (0: off) takes an argmax stop only while the model's goal detector (a
   checkpoint trained with `--goal-detector`) gives P(goal in view) >= g;
+- `stop_area=a` (0: off) takes an argmax stop only while that detector puts the goal's pixel
+  fraction at >= a: a goal in view may still be metres away, and a near one fills more of
+  the frame (objectnav-habitat demos: median 0.10 at the expert's stop, 0.008 where the
+  goal is seen from more than 2 m);
 - `sample=True` draws each move from the model's softmax (over the actions the rules
   allow, stop excluded) instead of taking the argmax, close to Habitat-web's and PIRLNav's
   behaviour-cloning evaluation (`act(..., deterministic=False)`), which samples stop too; a
@@ -64,8 +68,8 @@ def shipped_checkpoint(name: str, benchmark: str = ""):
 
 # The inference rules a caller or a checkpoint may set, with their built-in defaults (the
 # paper's: plain argmax, own stop, the real-robot lidar guard at 0.5 m).
-INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "sample": False,
-                      "sample_stop": False, "no_reversal": False}
+INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "stop_area": 0.0,
+                      "sample": False, "sample_stop": False, "no_reversal": False}
 
 
 def set_inference_defaults(path, **rules) -> None:
@@ -135,8 +139,8 @@ class LearnedPolicy(Policy):
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float | None = None, own_stop: bool = True,
                  stop_threshold: float | None = None, stop_gate: float | None = None,
-                 sample: bool | None = None, sample_stop: bool | None = None,
-                 no_reversal: bool | None = None):
+                 stop_area: float | None = None, sample: bool | None = None,
+                 sample_stop: bool | None = None, no_reversal: bool | None = None):
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
@@ -144,8 +148,8 @@ class LearnedPolicy(Policy):
         torch.set_num_threads(self.threads)
         self._load(context, checkpoint, encoder)
         rules = self._inference_rules(lidar_guard=lidar_guard, stop_threshold=stop_threshold,
-                                      stop_gate=stop_gate, sample=sample, sample_stop=sample_stop,
-                                      no_reversal=no_reversal)
+                                      stop_gate=stop_gate, stop_area=stop_area, sample=sample,
+                                      sample_stop=sample_stop, no_reversal=no_reversal)
         lidar_guard, stop_threshold = rules["lidar_guard"], rules["stop_threshold"]
         stop_gate, sample = rules["stop_gate"], rules["sample"]
         cfg = self.model.config
@@ -160,12 +164,14 @@ class LearnedPolicy(Policy):
         if not 0.0 <= float(stop_threshold) < 1.0:
             raise RimbenchError(f"stop_threshold={stop_threshold}: a probability in [0, 1)")
         self.stop_threshold = float(stop_threshold)
-        if not 0.0 <= float(stop_gate) < 1.0:
-            raise RimbenchError(f"stop_gate={stop_gate}: a probability in [0, 1)")
-        if stop_gate > 0 and self.model.encoder.detector is None:
-            raise RimbenchError(f"stop_gate={stop_gate}: checkpoint {self.checkpoint} has no goal "
-                                f"detector (train it with --goal-detector)")
-        self.stop_gate = float(stop_gate)
+        for name in ("stop_gate", "stop_area"):
+            value = rules[name]
+            if not 0.0 <= float(value) < 1.0:
+                raise RimbenchError(f"{name}={value}: a fraction in [0, 1)")
+            if value > 0 and self.model.encoder.detector is None:
+                raise RimbenchError(f"{name}={value}: checkpoint {self.checkpoint} has no goal "
+                                    f"detector (train it with --goal-detector)")
+        self.stop_gate, self.stop_area = float(stop_gate), float(rules["stop_area"])
         self.sample = bool(sample)
         if lidar_guard < 0:
             raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
@@ -335,10 +341,10 @@ class LearnedPolicy(Policy):
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:
         """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
-        if self.stop_gate <= 0:
+        if self.stop_gate <= 0 and self.stop_area <= 0:
             return np.ones(len(obs_t["rgb"]), bool)
-        p = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])[:, 0]
-        return (p >= self.stop_gate).numpy()
+        scores = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])   # [P, sqrt(area)]
+        return ((scores[:, 0] >= self.stop_gate) & (scores[:, 1] ** 2 >= self.stop_area)).numpy()
 
     def _withheld(self, logits, goal_seen: bool = True) -> frozenset[int]:
         """The actions not to take from these logits: the withheld stop (own_stop=False), a

@@ -77,7 +77,7 @@ COLLECT_DEFAULTS = {"split": "train", "episodes": 1900, "per_house": 10, "expert
                     "encoder": "small-cnn"}
 RECIPE_KEYS = ("policy", "config", "epochs", "batch", "seed", "threads", "blind",
                "goal_detector", "goal_swap", "model", "inference", "dagger")
-INFERENCE_KEYS = ("sample", "stop_gate", "stop_threshold")
+INFERENCE_KEYS = ("sample", "stop_gate", "stop_area", "stop_threshold")
 DAGGER_DEFAULTS = {"rounds": 0, "episodes": 400, "per_house": 10, "expert": "explore",
                    "expert_share": 0.0, "split": "train", "skip_houses": 0}
 EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0,
@@ -294,8 +294,13 @@ def _recipe(check: _Checker, table) -> dict:
     for key in ("stop_gate", "stop_threshold"):
         inference[key] = check.within(check.value(rules, key, "recipe.inference", (float,), 0.0),
                                       f"recipe.inference.{key}", 0.0, 0.999, "in [0, 1)")
-    if inference["stop_gate"] > 0 and not model.get("goal_detector"):
-        check.fail("recipe.inference.stop_gate", "needs goal_detector = true")
+    if "stop_area" in rules:   # only when given: studies recorded before it stay resumable
+        inference["stop_area"] = check.within(
+            check.value(rules, "stop_area", "recipe.inference", (float,), 0.0),
+            "recipe.inference.stop_area", 0.0, 0.999, "in [0, 1)")
+    for key in ("stop_gate", "stop_area"):
+        if inference.get(key, 0) > 0 and not model.get("goal_detector"):
+            check.fail(f"recipe.inference.{key}", "needs goal_detector = true")
     recipe["inference"] = inference
     recipe["dagger"] = _dagger(check, table.get("dagger", {}))
     return recipe
@@ -353,8 +358,9 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
         if variant.robot != source_robot and demos["collect"] is None:
             check.fail(f"variants[{i}]", f"its robot {variant.robot} is not the demo source's "
                        f"({source_robot}): give a [demos.collect] table to collect demos for it")
-        if recipe["inference"]["stop_gate"] > 0 and not variant.trains(recipe)["model"].get("goal_detector"):
-            check.fail(f"variants[{i}].model.goal_detector", "recipe.inference.stop_gate needs it true")
+        gates = [k for k in ("stop_gate", "stop_area") if recipe["inference"].get(k, 0) > 0]
+        if gates and not variant.trains(recipe)["model"].get("goal_detector"):
+            check.fail(f"variants[{i}].model.goal_detector", f"recipe.inference.{gates[0]} needs it true")
         variants.append(variant)
     return tuple(variants)
 

@@ -532,6 +532,41 @@ def test_stop_gate_stops_only_when_the_detector_sees_the_goal(checkpoints, tmp_p
         _fixed_logits_policy(path, logits, stop_gate=1.0)
 
 
+def test_stop_area_stops_only_when_the_goal_fills_enough_of_the_frame(checkpoints, tmp_path):
+    """stop_area=a: the detector sees the goal (category 3) either way; the policy stops
+    when it puts the goal's pixel fraction at 0.10 (a near goal) and not at 0.005 (one seen
+    from metres away), with the stop gate on or off; out-of-range values are refused."""
+    import dataclasses
+    import math
+
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
+
+    plain = load_checkpoint(checkpoints["gru"])
+    config = dataclasses.replace(plain.config, goal_detector=True)
+    model = make_model("gru", config)
+    model.load_state_dict(plain.state_dict(), strict=False)
+    C = config.num_categories
+    logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
+    for area, want in ((0.10, Action.STOP), (0.005, Action.MOVE_FORWARD)):
+        with torch.no_grad():
+            last = model.encoder.detector.net[-1]
+            last.weight.zero_()
+            last.bias[:C] = 12.0                              # the goal is in view
+            last.bias[C + 3] = math.log(area / (1 - area))    # sigmoid -> this pixel fraction
+        path = save_checkpoint(tmp_path / f"gru-area{area}.safetensors", model, config,
+                               plain.checkpoint_extra)
+        for gate in (0.0, 0.5):
+            policy, obs = _fixed_logits_policy(path, logits, stop_gate=gate, stop_area=0.02)
+            assert policy.act(obs)[0] == want, (area, gate)
+        ungated, obs = _fixed_logits_policy(path, logits, stop_gate=0.5)
+        assert ungated.act(obs)[0] == Action.STOP
+    with pytest.raises(RimbenchError, match="stop_area"):
+        _fixed_logits_policy(path, logits, stop_area=1.5)
+    with pytest.raises(RimbenchError, match="no goal detector"):
+        _fixed_logits_policy(checkpoints["gru"], logits, stop_area=0.02)
+
+
 def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_path):
     """A checkpoint trained with detector_source="ground-truth" asks the runner for the
     semantic observation, and its stop gate passes exactly when the frame shows the goal
