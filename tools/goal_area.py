@@ -66,13 +66,17 @@ def main() -> None:
         raise SystemExit(f"{args.checkpoint}: no goal detector (trained without --goal-detector)")
     held = {s.scene_id for s in split_houses(_scenes(episodes), 0.05)[1]}
     episodes = [ep for ep in episodes if ep.meta["scene_id"] in held]
-    areas = []
+    areas, predicted, true = [], [], []
     with torch.no_grad():
         for ep in episodes:
             presence, area = model.encoder.detector(torch.from_numpy(ep.rgb.astype(np.float32)),
                                                     torch.from_numpy(ep.depth.astype(np.float32)))
             seen = torch.sigmoid(presence).numpy() >= args.gate
             areas.append(np.where(seen, area.numpy(), -1.0))   # refused by the presence gate
+            predicted.append(area.numpy()[:, ep.meta["objectgoal"]])
+            true.append(ep.area[:, ep.meta["objectgoal"]].astype(np.float32))
+    corr = np.corrcoef(np.concatenate(predicted), np.concatenate(true))[0, 1]
+    print(f"learned goal area against the true one, every step: correlation {corr:.2f}")
     report(f"learned detector, {len(held)} held-out houses", *stop_and_far(episodes, areas, args.far))
 
 
