@@ -66,6 +66,7 @@ def export(policy, fmt, out, benchmark, checkpoint):
                              ("sampled stop", meta["sample"] and meta["sample_stop"]),
                              ("no turn undone", meta["no_reversal"]),
                              (f"stop gate {meta['stop_gate']:g}", meta["stop_gate"]),
+                             (f"stop area {meta['stop_area']:g}", meta["stop_area"]),
                              (f"stop threshold {meta['stop_threshold']:g}", meta["stop_threshold"])) if on]
     click.echo(f"wrote {out} ({policy} from {meta['checkpoint']}, memory "
                f"{tuple(meta['memory_shape'])}, {', '.join(rules) or 'argmax'}, "

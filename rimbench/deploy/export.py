@@ -4,16 +4,17 @@ policy as a TorchScript archive that runs with torch alone (no rimbench import).
 The archive's `forward` is the frozen RGB-D encoder (its resize and normalisation included)
 and one model step, with the recurrent memory as an explicit input and output:
 
-    logits, memory, goal = net(rgb, depth, gps, compass, objectgoal, prev_action, step, memory)
+    logits, memory, goal, goal_area = net(rgb, depth, gps, compass, objectgoal, prev_action, step, memory)
     rgb (1, H, W, 3) uint8 | depth (1, H, W, 1) float32 m | gps (1, 2) float32 | compass (1, 1)
     float32 | objectgoal, prev_action, step (1,) int64 | memory as `net.initial_memory`
-    -> logits (1, 6) float32 over the action ids, the next memory, and goal (1,) float32, the
-    model's goal detector's P(goal in view) (1 for a model without one)
+    -> logits (1, 6) float32 over the action ids, the next memory, goal (1,) float32, the
+    model's goal detector's P(goal in view), and goal_area (1,) float32, its goal's pixel
+    fraction (both 1 for a model without a detector)
 
 An episode starts from `net.initial_memory`, prev_action = `none_action` and step = 0; the
 archive's extra file `rimbench.json` holds these, the contract (rimbench.deploy.contract),
 the inference rules the checkpoint runs with (sampled moves, the stop gate on `goal`, the
-stop threshold) and where the weights came from. What the policy does around the outputs
+area rule on `goal_area`, the stop threshold) and where the weights came from. What the policy does around the outputs
 (those rules, the collision mask after a blocked move, the lidar guard) is the robot's, in a
 few lines of numpy: docs/robot-interface.md has the reference implementation, which the
 tests run against rimbench's own policy.
@@ -42,7 +43,7 @@ from rimbench.tasks.benchmark import get_benchmark
 FORMATS = ("torchscript",)
 EXPORTABLE = ("rim", "gru")
 EXTRA_FILE = "rimbench.json"
-EXPORT_VERSION = "rimbench-export-3"   # 2: the goal output and the inference rules; 3: sample_stop, no_reversal
+EXPORT_VERSION = "rimbench-export-4"   # 2: goal, inference rules; 3: sample_stop, no_reversal; 4: goal_area, stop_area
 
 
 class PolicyStep(nn.Module):
@@ -61,8 +62,9 @@ class PolicyStep(nn.Module):
                "objectgoal": objectgoal, "prev_action": prev_action, "step": step}
         logits, memory = self.model.step(obs, memory)
         if self.model.encoder.detector is None:
-            return logits, memory, torch.ones(1)
-        return logits, memory, self.model.encoder.goal_scores(obs, objectgoal)[:, 0]
+            return logits, memory, torch.ones(1), torch.ones(1)
+        scores = self.model.encoder.goal_scores(obs, objectgoal)   # [P, sqrt(area)], as the policy's
+        return logits, memory, scores[:, 0], scores[:, 1] ** 2
 
 
 def example_inputs(contract: Contract, memory: torch.Tensor) -> tuple:
@@ -115,15 +117,16 @@ def export_metadata(policy, contract: Contract, memory: torch.Tensor) -> dict:
         "format": EXPORT_VERSION,
         "policy": policy.kind,
         "inputs": ["rgb", "depth", "gps", "compass", "objectgoal", "prev_action", "step", "memory"],
-        "outputs": ["logits", "memory", "goal"],
+        "outputs": ["logits", "memory", "goal", "goal_area"],
         "memory_shape": list(memory.shape),
         "none_action": int(policy.model.config.num_actions),
         "lidar_guard_m": float(policy.guard.range_m) if policy.guard is not None else 0.0,
         # what the evaluated policy does with the outputs (rimbench.policies.learned): moves
         # drawn from the logits (the stop too with sample_stop), a stop only while goal >=
-        # stop_gate and its softmax mass >= stop_threshold (0: off), no turn undone before a
-        # forward move with no_reversal
+        # stop_gate, goal_area >= stop_area and its softmax mass >= stop_threshold (0: off), no
+        # turn undone before a forward move with no_reversal
         "sample": policy.sample, "sample_stop": policy.sample_stop, "stop_gate": policy.stop_gate,
+        "stop_area": policy.stop_area,
         "stop_threshold": policy.stop_threshold, "no_reversal": policy.no_reversal,
         "robot_radius": float(contract.robot_radius),
         "lidar_angles": list(contract.lidar_angles),

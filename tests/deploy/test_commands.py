@@ -56,11 +56,12 @@ def test_export_writes_a_loadable_archive(tmp_path):
             and "sampled moves, stop gate 0.5" in result.output)
     net = torch.jit.load(str(out))
     h, w = 120, 160
-    logits, memory, goal = net(torch.zeros(1, h, w, 3, dtype=torch.uint8), torch.ones(1, h, w, 1),
-                               torch.zeros(1, 2), torch.zeros(1, 1), torch.zeros(1, dtype=torch.long),
-                               torch.full((1,), 6), torch.zeros(1, dtype=torch.long), net.initial_memory)
+    logits, memory, goal, area = net(torch.zeros(1, h, w, 3, dtype=torch.uint8), torch.ones(1, h, w, 1),
+                                     torch.zeros(1, 2), torch.zeros(1, 1), torch.zeros(1, dtype=torch.long),
+                                     torch.full((1,), 6), torch.zeros(1, dtype=torch.long), net.initial_memory)
     assert logits.shape == (1, 6) and memory.shape == net.initial_memory.shape
     assert goal.shape == (1,) and 0.0 < float(goal) < 1.0        # its detector's P(goal in view)
+    assert area.shape == (1,) and 0.0 < float(area) < 1.0        # and the goal's pixel fraction
     argmax = str(data_path("baselines", "checkpoints", "gru-cpu-small.safetensors"))   # paper recipe
     result = runner.invoke(export, ["--policy", "gru", "--checkpoint", argmax, "--out", str(out)])
     assert result.exit_code == 0 and "memory (2, 1, 128), argmax, sha256" in result.output

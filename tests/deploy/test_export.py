@@ -129,7 +129,7 @@ def test_exported_logits_match_the_torch_model(archive, episode):
         tensors = [torch.from_numpy(obs[key])[None] for key in KEYS[:4]]
         goal_t, prev, step = torch.tensor([goal]), torch.tensor([k % 6]), torch.tensor([k])
         with torch.no_grad():
-            logits, memory, _ = net(*tensors, goal_t, prev, step, memory)
+            logits, memory, _, _ = net(*tensors, goal_t, prev, step, memory)
             rgb, depth = encoder.encode(obs["rgb"][None], obs["depth"][None])
             ref, ref_memory = model.step({"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
                                           "gps": tensors[2], "compass": tensors[3], "objectgoal": goal_t,
@@ -138,15 +138,17 @@ def test_exported_logits_match_the_torch_model(archive, episode):
         np.testing.assert_allclose(memory.numpy(), ref_memory.numpy(), rtol=1e-4, atol=1e-5)
 
 
-def detector_probabilities(checkpoint, goal, observations) -> list[float]:
-    """The rim checkpoint's goal detector, P(goal in view), on each observation."""
+def detector_probabilities(checkpoint, goal, observations, column: int = 0) -> list[float]:
+    """The rim checkpoint's goal detector on each observation: P(goal in view), or with
+    column=1 the goal's pixel fraction."""
     policy = make_policy("rim", PolicyContext.from_benchmark("objectnav-tiago"), checkpoint=checkpoint)
     out = []
     for obs in observations:
         rgb, depth = policy.encoder.encode(obs["rgb"][None], obs["depth"][None])
         with torch.no_grad():
-            out.append(float(policy.model.encoder.goal_scores(
-                {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)}, torch.tensor([goal]))[0, 0]))
+            score = policy.model.encoder.goal_scores(
+                {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth)}, torch.tensor([goal]))[0, column]
+        out.append(float(score if column == 0 else score ** 2))   # squared in float32, as the policy
     return out
 
 
@@ -206,7 +208,7 @@ def test_a_sampled_stop_gated_default_exports_and_runs_as_evaluated(sampled_arch
     output is the detector's P(goal in view)."""
     path, meta = sampled_archive
     assert (meta["sample"], meta["stop_gate"], meta["stop_threshold"]) == (True, 0.5, 0.0)
-    assert meta["outputs"] == ["logits", "memory", "goal"]
+    assert meta["outputs"] == ["logits", "memory", "goal", "goal_area"] and meta["stop_area"] == 0.0
     goal, observations, argmax_actions, _ = episode
     actions, logits, _ = in_process(RIM_SAMPLED, goal, observations, seed=SEED)
     out = run_reference(path, goal, observations, tmp_path, seed=SEED)
@@ -218,10 +220,12 @@ def test_a_sampled_stop_gated_default_exports_and_runs_as_evaluated(sampled_arch
     assert 0.0 < out["goals"][0] < 1.0 and abs(out["goals"][0] - p) < 1e-5
 
 
-def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
+@pytest.mark.parametrize("rule", ["stop_gate", "stop_area"])
+def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path, rule):
     """A copy of the default whose stop logit is raised by 20 (so stop is always the best
-    action) and whose gate sits at the median of its detector's P(goal in view) over the
-    episode: half of its stops are refused, and the reference runner refuses the same ones."""
+    action) and whose gate (or area rule) sits at the median of its detector's P(goal in
+    view) (or goal pixel fraction) over the episode: half of its stops are refused, and the
+    reference runner refuses the same ones."""
     from safetensors.torch import load_file, save_file
     from safetensors import safe_open
 
@@ -231,8 +235,9 @@ def test_the_archive_gates_the_stop_as_the_policy_does(episode, tmp_path):
     tensors["action_head.bias"][Action.STOP] += 20.0
     with safe_open(RIM_SAMPLED, "pt") as f:
         save_file(tensors, keen, metadata=f.metadata())
-    probs = detector_probabilities(str(keen), goal, observations)
-    set_inference_defaults(keen, sample=True, stop_gate=float(np.median(probs)))
+    scores = detector_probabilities(str(keen), goal, observations, column=int(rule == "stop_area"))
+    rules = {"stop_gate": 0.0, rule: float(np.median(scores))}
+    set_inference_defaults(keen, sample=True, **rules)
     actions, _, _ = in_process(str(keen), goal, observations, seed=SEED)
     export_policy("rim", tmp_path / "keen.pt", checkpoint=str(keen))
     out = run_reference(tmp_path / "keen.pt", goal, observations, tmp_path, seed=SEED)
