@@ -14,9 +14,9 @@ and one model step, with the recurrent memory as an explicit input and output:
 An episode starts from `net.initial_memory`, prev_action = `none_action` and step = 0; the
 archive's extra file `rimbench.json` holds these, the contract (rimbench.deploy.contract),
 the inference rules the checkpoint runs with (sampled moves, the stop gate on `goal`, the
-area rule on `goal_area`, the stop threshold) and where the weights came from. What the policy does around the outputs
-(those rules, the collision mask after a blocked move, the lidar guard) is the robot's, in a
-few lines of numpy: docs/robot-interface.md has the reference implementation, which the
+area rule on `goal_area`, the stop threshold) and where the weights came from. What the
+policy does around the outputs (those rules, the collision mask after a blocked move, the
+lidar guard) is the robot's, in a few lines of numpy: docs/robot-interface.md has the reference implementation, which the
 tests run against rimbench's own policy.
 
 The traced graph is fixed to the benchmark camera's H x W and batch 1. The episodic model's

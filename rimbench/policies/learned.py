@@ -340,7 +340,7 @@ class LearnedPolicy(Policy):
         return obs_t
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:
-        """Per row of obs_t: does the stop gate pass (always, without a gate)?"""
+        """Per row of obs_t: do the stop gate and the area rule pass (always, without them)?"""
         if self.stop_gate <= 0 and self.stop_area <= 0:
             return np.ones(len(obs_t["rgb"]), bool)
         scores = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])   # [P, sqrt(area)]
