@@ -206,6 +206,10 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
     assert ": variants[0].model.goal_detector: recipe.inference.stop_gate needs it true" in error(
         VARIANTS.replace(low, low + "\nmodel = { goal_detector = false }"))
     assert ": variants[0].seed: -1 must be >= 0" in error(VARIANTS.replace(low, low + "\nseed = -1"))
+    assert ": recipe.inference.stop_area: 1.5 must be in [0, 1)" in error(
+        **{"stop_gate = 0.5": "stop_gate = 0.5\nstop_area = 1.5"})
+    assert ": recipe.inference.stop_area: needs goal_detector = true" in error(
+        **{"goal_detector = true": "goal_detector = false", "stop_gate = 0.5": "stop_area = 0.03"})
 
 
 def test_the_shipped_studies_load_with_the_papers_cameras():
