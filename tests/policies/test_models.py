@@ -605,6 +605,9 @@ def test_shipped_checkpoints_load(kind):
 # the benchmarks' default models, all retrained with the learned goal detector
 DETECTOR_MODELS = [(benchmark, kind) for benchmark in ("objectnav-habitat", "objectnav-tiago")
                    for kind in KINDS]
+# the rules each was chosen with (docs/finding-objects.md): objectnav-habitat's GRU and RIM
+# also stop only while the goal fills 3% of the frame
+AREA_RULE = {("objectnav-habitat", "gru"): 0.03, ("objectnav-habitat", "rim"): 0.03}
 
 
 @pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)
@@ -617,8 +620,10 @@ def test_the_shipped_detector_models_run_with_the_rules_they_were_chosen_with(be
     policy = make_policy(kind, context)        # the benchmark's default checkpoint
     assert policy.checkpoint.endswith(f"{benchmark}/{kind}-cpu-small.safetensors")
     assert policy.model.config.goal_detector and policy.model.encoder.detector is not None
-    assert policy.sample and policy.stop_gate == 0.5
-    assert policy.identity()["inference"] == {"sample": True, "stop_gate": 0.5}
+    area = AREA_RULE.get((benchmark, kind))
+    assert policy.sample and policy.stop_gate == 0.5 and policy.stop_area == (area or 0.0)
+    assert policy.identity()["inference"] == {"sample": True, "stop_gate": 0.5,
+                                              **({"stop_area": area} if area else {})}
     assert not make_policy(kind, context, sample=False).sample
     # trained under the benchmark's own camera, so `run` takes it without a warning
     assert policy.training_camera.differences(get_benchmark(benchmark).camera()) == []
