@@ -21,6 +21,7 @@ import argparse
 import numpy as np
 import torch
 
+from rimbench.errors import RimbenchError
 from rimbench.policies.checkpoint import load_checkpoint
 from rimbench.training.demos import DemoSet
 from rimbench.training.trainer import split_houses
@@ -86,4 +87,7 @@ def _scenes(episodes):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except RimbenchError as exc:   # a bad folder or checkpoint: one line, no traceback
+        raise SystemExit(f"goal_area.py: error: {exc}") from None
