@@ -11,7 +11,8 @@ RIM paper's Tables 1-3). `run_study` takes every variant through five stages:
           robot is not the source's (another footprint: the recorded paths may not be
           drivable), the `[demos.collect]` spec collects demos once per robot, and that
           robot's variants re-render those. A variant whose camera is the source's own uses
-          the source as it is.
+          the source as it is. A variant that names a `checkpoint` (a trained file, such
+          as a shipped default) skips demos and train and is evaluated as it is.
 - train:  behaviour cloning with the recipe (`train`), then the recipe's DAgger rounds, each
           a learner-driven collection under the variant's camera and a retraining on all
           of the variant's demos so far.
@@ -83,7 +84,8 @@ DAGGER_DEFAULTS = {"rounds": 0, "episodes": 400, "per_house": 10, "expert": "exp
 EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0,
                  "cross_episodes": None}
 VARIANT_KEYS = ("name", "benchmark", "robot", "camera", "agent_pose", "depth_noise",
-                "lidar_guard", "policy", "model", "seed", "reference")
+                "lidar_guard", "policy", "model", "seed", "checkpoint", "reference")
+TRAINING_KEYS = ("agent_pose", "model", "seed")   # what a variant with a checkpoint cannot set
 CAMERA_KEYS = tuple(sorted({f.name for f in dataclasses.fields(CameraSpec)} - {"robot"}
                            | {"preset"}))
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")   # a folder name
@@ -111,6 +113,7 @@ class Variant:
     policy: str | None = None      # None: the recipe's
     model: dict = dataclasses.field(default_factory=dict)   # over the recipe's model overrides
     seed: int | None = None        # training seed; None: the recipe's
+    checkpoint: str | None = None  # a trained file evaluated as it is: no demos, no training
 
     def trains(self, recipe: dict) -> dict:
         """The recipe's policy, model overrides and seed with this variant's over them."""
@@ -359,7 +362,7 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
             check.fail(f"variants[{i}]", f"its robot {variant.robot} is not the demo source's "
                        f"({source_robot}): give a [demos.collect] table to collect demos for it")
         gates = [k for k in ("stop_gate", "stop_area") if recipe["inference"].get(k, 0) > 0]
-        if gates and not variant.trains(recipe)["model"].get("goal_detector"):
+        if gates and not variant.checkpoint and not variant.trains(recipe)["model"].get("goal_detector"):
             check.fail(f"variants[{i}].model.goal_detector", f"recipe.inference.{gates[0]} needs it true")
         variants.append(variant)
     return tuple(variants)
@@ -388,13 +391,22 @@ def _variant(check: _Checker, entry, where: str, study_benchmark: str) -> Varian
     policy = check.value(entry, "policy", where, (str,))
     if policy is not None and policy not in model_kinds():
         check.fail(f"{where}.policy", f"{policy!r}: expected one of {', '.join(model_kinds())}")
+    checkpoint = check.value(entry, "checkpoint", where, (str,))
+    if checkpoint is not None:
+        if not Path(checkpoint).is_file():
+            check.fail(f"{where}.checkpoint", f"{checkpoint}: file not found")
+        for key in TRAINING_KEYS:
+            if key in entry:
+                check.fail(f"{where}.{key}", "a variant with a checkpoint is evaluated as it is, "
+                           "not trained")
     return Variant(name=name, benchmark=benchmark, robot=bench.robot, camera=camera, spec=spec,
                    agent_pose=check.value(entry, "agent_pose", where, (bool,), True),
                    lidar_guard=guard, has_lidar=has_lidar,
                    reference=_reference(check, entry.get("reference", {}), f"{where}.reference"),
                    policy=policy, model=_model_overrides(check, entry.get("model", {}), f"{where}.model"),
                    seed=check.within(check.value(entry, "seed", where, (int,)), f"{where}.seed",
-                                     0, math.inf, ">= 0"))
+                                     0, math.inf, ">= 0"),
+                   checkpoint=checkpoint)
 
 
 def _variant_camera(check: _Checker, table, where: str, bench: Benchmark,
@@ -501,7 +513,7 @@ class _StudyRun:
     # -- demos
     def demos(self) -> None:
         sources = {}
-        for variant in self.selected:
+        for variant in self._trained():
             if variant.robot not in sources:
                 sources[variant.robot] = self._source(variant)
             self._variant_demos(variant, sources[variant.robot])
@@ -555,8 +567,15 @@ class _StudyRun:
         self._stage(f"demos-{variant.name}", spec, work)
 
     # -- train
+    def _trained(self) -> list[Variant]:
+        """The selected variants the study trains (not those that name a checkpoint)."""
+        return [variant for variant in self.selected if not variant.checkpoint]
+
     def train(self) -> None:
         for variant in self.selected:
+            if variant.checkpoint:
+                self.log(f"train-{variant.name}: none, it evaluates {variant.checkpoint} as it is")
+        for variant in self._trained():
             self._train_variant(variant)
 
     def _train_variant(self, variant: Variant) -> None:
@@ -626,7 +645,8 @@ class _StudyRun:
         inference rules); another camera than the training one runs with a warning, on the
         first `cross_episodes` episodes where the study gives that."""
         rounds = self.study.recipe["dagger"]["rounds"]
-        checkpoint = self.stages.need(f"train-{trained.name}-round-{rounds}", "train")["checkpoint"]
+        checkpoint = trained.checkpoint or \
+            self.stages.need(f"train-{trained.name}-round-{rounds}", "train")["checkpoint"]
         e = {k: v for k, v in self.study.evaluation.items() if k != "cross_episodes"}
         if on is not trained and self.study.evaluation["cross_episodes"]:
             e["episodes"] = self._cross_limit()
@@ -783,6 +803,8 @@ def _model_label(variant: Variant, recipe: dict) -> str:
                                   for k, v in sorted(variant.model.items())]
     if variant.seed is not None:
         parts.append(f"seed {variant.seed}")
+    if variant.checkpoint:
+        parts.append(Path(variant.checkpoint).name)
     return " ".join(parts)
 
 
@@ -795,7 +817,8 @@ def _row(variant: Variant, records: list[dict], recipe: dict) -> dict:
             "width": spec.width, "height": spec.height, "tilt_deg": spec.tilt_deg,
             "noise": spec.noise, "agent_pose": variant.agent_pose, "lidar_guard": guard,
             "camera": spec.label(), "model": _model_label(variant, recipe),
-            "changes_model": bool(variant.policy or variant.model or variant.seed is not None),
+            "changes_model": bool(variant.policy or variant.model or variant.seed is not None
+                                  or variant.checkpoint),
             "reference": variant.reference, "records": records, "stats": house_cluster_ci(records)}
 
 

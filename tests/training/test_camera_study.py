@@ -18,6 +18,7 @@ from click.testing import CliRunner
 
 from rimbench.cli import main
 from rimbench.errors import RimbenchError
+from rimbench.io import file_sha256
 from rimbench.tasks.results import read_episode_results
 from rimbench.training.demos import DemoSet, collect_demos
 from rimbench.training.study import STAGES, load_study, run_study
@@ -273,6 +274,45 @@ def test_model_variants_train_their_own_model_in_processes_of_their_own(study):
         run_study(path, out=out, variants=("rim-3x3",), progress=False, log=lambda line: None)
 
 
+def test_a_variant_with_a_checkpoint_is_evaluated_as_it_is(study):
+    # a trained file (a shipped default, say) as a row: no demos, no training, and the same
+    # episodes, action for action, as the study's own evaluation of that file
+    root, out = study["root"], study["out"]
+    checkpoint = json.loads((out / "stages" / "train-low-round-0.json").read_text())["outputs"]["checkpoint"]
+    variants = f"""
+[[variants]]
+name = "low-file"
+policy = "gru"
+checkpoint = "{checkpoint}"
+camera = {{ preset = "habitat" }}
+"""
+    path = root / "file.toml"
+    path.write_text(study_text(study["bench"], study["episodes"], study["source"], study["encoder"],
+                               variants=variants).replace("cross = true", "cross = false"))
+    lines, made = [], root / "file-out"
+    run_study(path, out=made, progress=False, log=lines.append)
+    assert f"train-low-file: none, it evaluates {checkpoint} as it is" in lines
+    assert not (made / "demos").exists() and not (made / "train").exists()
+    run = json.loads((made / "eval" / "low-file" / "run.json").read_text())
+    assert run["weights"]["checkpoint_sha256"] == file_sha256(checkpoint)
+    ours = read_episode_results(made / "eval" / "low-file" / "episodes.jsonl")
+    theirs = read_episode_results(out / "eval" / "low" / "episodes.jsonl")
+    assert len(ours) == 2 and {r["episode_id"]: r["actions"] for r in ours} == \
+        {r["episode_id"]: r["actions"] for r in theirs}
+    assert [r["model"] for r in csv.DictReader((made / "table.csv").open())] == \
+        [f"gru {Path(checkpoint).name}"]
+    # what only training sets is refused, on one line naming the key
+    bad = root / "bad-file.toml"
+    for extra, key in (("seed = 1", "seed"), ("model = { map_h = 1 }", "model")):
+        bad.write_text(path.read_text().replace('name = "low-file"', f'name = "low-file"\n{extra}'))
+        with pytest.raises(RimbenchError, match=rf"^{bad}: variants\[0\]\.{key}: a variant with a "
+                                                r"checkpoint is evaluated as it is, not trained$"):
+            load_study(bad)
+    bad.write_text(path.read_text().replace(checkpoint, str(root / "missing.safetensors")))
+    with pytest.raises(RimbenchError, match=r"variants\[0\]\.checkpoint: .*missing\.safetensors: file not found"):
+        load_study(bad)
+
+
 def test_the_shipped_model_studies_are_the_papers_tables():
     root = Path(__file__).resolve().parents[2] / "studies"
     tables = load_study(root / "rim-tables.toml")
@@ -293,3 +333,9 @@ def test_the_shipped_model_studies_are_the_papers_tables():
     assert sorted((t["policy"], t["seed"]) for t in (v.trains(main.recipe) for v in main.variants)) == \
         sorted((p, s) for p in ("rim", "gru", "episodic") for s in (0, 1, 2))
     assert main.recipe == tables.recipe and main.demos == tables.demos
+    assert main.recipe["inference"] == {"sample": True, "stop_gate": 0.5, "stop_area": 0.03,
+                                        "stop_threshold": 0.0}
+    # its seed-0 rows are the shipped defaults, evaluated as they are
+    assert {v.name: v.checkpoint for v in main.variants if v.checkpoint} == \
+        {f"{p}-seed0": f"baselines/checkpoints/objectnav-habitat/{p}-cpu-small.safetensors"
+         for p in ("rim", "episodic", "gru")}
