@@ -46,6 +46,7 @@ import numpy as np
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable, file_sha256
+from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.config import ModelConfig
 from rimbench.policies.learned import INFERENCE_DEFAULTS
 from rimbench.policies.registry import model_kinds
@@ -362,10 +363,28 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
             check.fail(f"variants[{i}]", f"its robot {variant.robot} is not the demo source's "
                        f"({source_robot}): give a [demos.collect] table to collect demos for it")
         gates = [k for k in ("stop_gate", "stop_area") if recipe["inference"].get(k, 0) > 0]
-        if gates and not variant.checkpoint and not variant.trains(recipe)["model"].get("goal_detector"):
+        if variant.checkpoint:
+            _check_checkpoint(check, variant, recipe, f"variants[{i}].checkpoint", gates)
+        elif gates and not variant.trains(recipe)["model"].get("goal_detector"):
             check.fail(f"variants[{i}].model.goal_detector", f"recipe.inference.{gates[0]} needs it true")
         variants.append(variant)
     return tuple(variants)
+
+
+def _check_checkpoint(check: _Checker, variant: Variant, recipe: dict, where: str,
+                      gates: list[str]) -> None:
+    """A variant's trained file: a model of the variant's policy, with the goal detector the
+    recipe's stop rules read."""
+    try:
+        meta = read_checkpoint_meta(variant.checkpoint)
+    except RimbenchError as exc:
+        check.fail(where, str(exc))
+    policy = variant.trains(recipe)["policy"]
+    if meta["kind"] != policy:
+        check.fail(where, f"{variant.checkpoint} holds a {meta['kind']!r} model, the variant's "
+                   f"policy is {policy!r}")
+    if gates and not meta["config"].get("goal_detector"):
+        check.fail(where, f"{variant.checkpoint} has no goal detector; recipe.inference.{gates[0]} needs one")
 
 
 def _variant(check: _Checker, entry, where: str, study_benchmark: str) -> Variant:

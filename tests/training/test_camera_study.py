@@ -308,6 +308,10 @@ camera = {{ preset = "habitat" }}
         with pytest.raises(RimbenchError, match=rf"^{bad}: variants\[0\]\.{key}: a variant with a "
                                                 r"checkpoint is evaluated as it is, not trained$"):
             load_study(bad)
+    bad.write_text(path.read_text().replace('policy = "gru"\ncheckpoint', 'policy = "rim"\ncheckpoint'))
+    with pytest.raises(RimbenchError, match=r"variants\[0\]\.checkpoint: .* holds a 'gru' model, "
+                                            r"the variant's policy is 'rim'$"):
+        load_study(bad)
     bad.write_text(path.read_text().replace(checkpoint, str(root / "missing.safetensors")))
     with pytest.raises(RimbenchError, match=r"variants\[0\]\.checkpoint: .*missing\.safetensors: file not found"):
         load_study(bad)
