@@ -31,7 +31,7 @@ from rimbench.tasks.equivalence import same_recorded
 from rimbench.tasks.metrics import headline_measures
 from rimbench.tasks.results import (EPISODES_FILE, RUN_FILE, SUMMARY_JSON, read_episode_results,
                                     read_json)
-from rimbench.tasks.summary import OUTCOMES, episode_outcomes, summarize
+from rimbench.tasks.summary import NEAR_MISS_M, OUTCOMES, episode_outcomes, own_stops, summarize
 
 # (summary field, what differs) that must agree between ranked results, in the order checked
 MUST_MATCH = (("benchmark", "benchmarks"), ("task", "task settings"), ("split", "splits"),
@@ -71,10 +71,12 @@ def load_summary(directory: str | Path, first: int | None = None) -> dict:
         if field not in summary:
             raise RimbenchError(f"{directory}/{SUMMARY_JSON}: no '{field}' field")
     _refuse_partial(directory, summary)
-    if "outcomes" not in summary and (directory / EPISODES_FILE).is_file():
-        # a summary.json from before outcomes were summarised: they are in its records
-        outcomes = episode_outcomes(read_episode_results(directory / EPISODES_FILE))
-        summary = summary | ({"outcomes": outcomes} if outcomes else {})
+    if not {"outcomes", "own_stops"} <= summary.keys() and (directory / EPISODES_FILE).is_file():
+        # a summary.json from before outcomes and stops were summarised: they are in its records
+        records = read_episode_results(directory / EPISODES_FILE)
+        outcomes, stops = episode_outcomes(records), own_stops(records)
+        summary = (summary | ({"outcomes": outcomes} if outcomes else {})
+                   | ({"own_stops": stops} if stops else {}))
     return summary
 
 
@@ -226,12 +228,20 @@ def _markdown(title: str, rows: list[dict], categories: list[str]) -> str:
     if ended:
         lines += ["", "## How episodes end (share of episodes; near: within the success "
                   "distance of a goal at some step)", "",
-                  "| Policy | Run | " + " | ".join(label for _, label in OUTCOMES) + " |",
-                  "|---|---|" + "---:|" * len(OUTCOMES)]
+                  "| Policy | Run | " + " | ".join(label for _, label in OUTCOMES)
+                  + f" | median own-stop distance (m) | failed stops within {NEAR_MISS_M:g} m |",
+                  "|---|---|" + "---:|" * (len(OUTCOMES) + 2)]
         lines += [f"| {_md(r['policy'])} | {_md(r['run'])} | "
-                  + " | ".join(f"{r['summary']['outcomes'][key]:.3f}" for key, _ in OUTCOMES) + " |"
-                  for r in ended]
+                  + " | ".join(f"{r['summary']['outcomes'][key]:.3f}" for key, _ in OUTCOMES)
+                  + " | " + _stop_cells(r["summary"].get("own_stops")) + " |" for r in ended]
     return "\n".join(lines) + "\n"
+
+
+def _stop_cells(stops: dict | None) -> str:
+    """The median own-stop distance and the near misses of a summary's `own_stops`."""
+    if not stops or not stops["stops"]:
+        return "- | -"
+    return f"{stops['median_distance_m']:.2f} | {stops['near_misses']} of {stops['failed']}"
 
 
 def _csv(rows: list[dict], categories: list[str]) -> str:
@@ -244,6 +254,7 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
         header += [f"{category}_n"] + [f"{category}_{m}{x}" for m in ("sr", "spl")
                                         for x in ("", "_ci_low", "_ci_high")]
     header += [f"outcome_{key}" for key, _ in OUTCOMES]
+    header += ["own_stops", "median_own_stop_distance_m", "near_miss_stops"]
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(header)
@@ -266,6 +277,8 @@ def _csv(rows: list[dict], categories: list[str]) -> str:
                     line += [stats[key].get(x, "") for x in ("mean", "ci_low", "ci_high")]
         outcomes = r["summary"].get("outcomes") or {}
         line += [outcomes.get(key, "") for key, _ in OUTCOMES]
+        stops = r["summary"].get("own_stops") or {}
+        line += [stops.get(key, "") for key in ("stops", "median_distance_m", "near_misses")]
         writer.writerow(line)
     return buffer.getvalue()
 

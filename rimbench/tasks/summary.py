@@ -3,6 +3,8 @@ category (summary.json), and its Markdown table (summary.md). The leaderboard us
 
 from __future__ import annotations
 
+import statistics
+
 from rimbench.errors import RimbenchError
 from rimbench.tasks.actions import Action
 from rimbench.tasks.benchmark import recorded_camera
@@ -20,11 +22,20 @@ OUTCOMES = (("success", "success"),
             ("no_stop", "never near one, never stopped"))
 
 
+# A failed stop this near a goal's view point (the success distance is 0.1 m) is a near miss:
+# a step or two short, a stop decision that was nearly right.
+NEAR_MISS_M = 0.5
+
+
+def _stopped(record: dict) -> bool:
+    return bool(record["actions"]) and int(record["actions"][-1]) == int(Action.STOP)
+
+
 def episode_outcome(record: dict) -> str:
     """The OUTCOMES key of one episode record (its last action tells whether it stopped)."""
     if record["success"]:
         return "success"
-    stopped = bool(record["actions"]) and int(record["actions"][-1]) == int(Action.STOP)
+    stopped = _stopped(record)
     if record["oracle_success"]:
         return "near_stopped_elsewhere" if stopped else "near_no_stop"
     return "false_stop" if stopped else "no_stop"
@@ -38,6 +49,19 @@ def episode_outcomes(records: list[dict]) -> dict[str, float] | None:
     return {key: keys.count(key) / len(keys) for key, _ in OUTCOMES}
 
 
+def own_stops(records: list[dict]) -> dict | None:
+    """Where the policy's own stops were: their number, the median distance from them to the
+    nearest goal view point, and the failed ones within NEAR_MISS_M; None where a record
+    lacks what it takes."""
+    if not records or any("actions" not in r or "distance_to_goal" not in r for r in records):
+        return None
+    stops = [r for r in records if _stopped(r)]
+    median = statistics.median(float(r["distance_to_goal"]) for r in stops) if stops else None
+    failed = [r for r in stops if not r["success"]]
+    return {"stops": len(stops), "median_distance_m": median, "failed": len(failed),
+            "near_misses": sum(float(r["distance_to_goal"]) <= NEAR_MISS_M for r in failed)}
+
+
 def summarize(records: list[dict], run_info: dict, n_boot: int = 1000) -> dict:
     """summary.json's content: the run fields, counts, aggregate() with CIs and outcomes."""
     if not records:
@@ -46,11 +70,12 @@ def summarize(records: list[dict], run_info: dict, n_boot: int = 1000) -> dict:
     counts: dict[str, int] = {}
     for r in records:
         counts[r["object_category"]] = counts.get(r["object_category"], 0) + 1
-    outcomes = episode_outcomes(records)
+    outcomes, stops = episode_outcomes(records), own_stops(records)
     return {**run_info, "episodes": len(records),
             "counts": dict(sorted(counts.items())),
             "overall": stats["overall"], "per_category": stats["per_category"],
             **({"outcomes": outcomes} if outcomes else {}),
+            **({"own_stops": stops} if stops else {}),
             "wall_time_s": float(sum(float(r.get("wall_time_s", 0.0)) for r in records)),
             "summarized_at": timestamp()}
 
@@ -88,4 +113,10 @@ def summary_markdown(summary: dict) -> str:
     if summary.get("outcomes"):
         lines += ["", "## How episodes end", "", "| Outcome | Share |", "|---|---:|"]
         lines += [f"| {label} | {summary['outcomes'][key]:.3f} |" for key, label in OUTCOMES]
+    stops = summary.get("own_stops")
+    if stops and stops["stops"]:
+        lines += ["", f"Own stops: {stops['stops']} of {summary['episodes']} episodes, a median "
+                  f"{stops['median_distance_m']:.2f} m from the nearest goal view point; "
+                  f"{stops['near_misses']} of the {stops['failed']} failed ones within "
+                  f"{NEAR_MISS_M:g} m."]
     return "\n".join(lines) + "\n"

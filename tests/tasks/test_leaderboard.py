@@ -175,9 +175,29 @@ def test_outcomes_tell_exploring_from_stopping(tmp_path):
     summary = json.loads((run / "summary.json").read_text())
     assert summary["outcomes"]["success"] == 0.5 and summary["outcomes"]["false_stop"] == 0.5
     assert "| never near one, stopped | 0.500 |" in (run / "summary.md").read_text()
-    del summary["outcomes"]   # as written before outcomes were summarised
+    assert "Own stops: 4 of 4 episodes" in (run / "summary.md").read_text()
+    del summary["outcomes"], summary["own_stops"]   # as written before either was summarised
     (run / "summary.json").write_text(json.dumps(summary))
     text = leaderboard([run], out=tmp_path / "board")
-    assert "## How episodes end" in text and "| rim | a | 0.500 | 0.000 | 0.000 | 0.500 | 0.000 |" in text
+    # the false stops are 3.0 and 4.0 m out (make_results: 2 + index), the successes 0.05 m
+    assert "## How episodes end" in text
+    assert "| rim | a | 0.500 | 0.000 | 0.000 | 0.500 | 0.000 | 1.52 | 0 of 2 |" in text
     rows = list(csv.DictReader(open(tmp_path / "board" / "leaderboard.csv")))
-    assert float(rows[0]["outcome_false_stop"]) == 0.5
+    assert float(rows[0]["outcome_false_stop"]) == 0.5 and rows[0]["near_miss_stops"] == "0"
+
+
+def test_own_stops_say_how_far_from_a_goal_the_policy_stopped():
+    """The median distance at the policy's own stops (not at episodes that ran out of steps)
+    and the failed stops a step or two short of the success distance."""
+    from rimbench.tasks.summary import own_stops
+
+    def record(success, distance, stopped=True):
+        return {"success": float(success), "distance_to_goal": distance,
+                "actions": [1, 1, 0] if stopped else [1, 1, 2]}
+
+    stops = own_stops([record(1, 0.05), record(0, 0.3), record(0, 0.5), record(0, 2.0),
+                       record(0, 0.2, stopped=False), record(0, 9.0, stopped=False)])
+    assert stops == {"stops": 4, "median_distance_m": pytest.approx(0.4), "failed": 3,
+                     "near_misses": 2}
+    assert own_stops([record(0, 3.0, stopped=False)])["median_distance_m"] is None
+    assert own_stops([{"success": 0.0, "actions": [0]}]) is None   # no distance recorded
