@@ -16,7 +16,9 @@ RIM paper's Tables 1-3). `run_study` takes every variant through five stages:
 - train:  behaviour cloning with the recipe (`train`), then the recipe's DAgger rounds, each
           a learner-driven collection under the variant's camera and a retraining on all
           of the variant's demos so far.
-- eval:   the final checkpoint on the eval split under the variant's camera (`evaluate`).
+- eval:   the final checkpoint's float16 inference export (`inference.safetensors` in the
+          training run's folder, the part of it the repository keeps) on the eval split
+          under the variant's camera (`evaluate`).
 - cross:  with `cross = true`, every checkpoint under every other variant's camera and
           benchmark (`evaluate(camera_mismatch="warn")`): the train-camera x eval-camera
           matrix, what a camera change costs without retraining.
@@ -60,7 +62,7 @@ from rimbench.tasks.evaluation import evaluate
 from rimbench.tasks.leaderboard import leaderboard
 from rimbench.tasks.results import EPISODES_FILE, read_episode_results, timestamp
 from rimbench.training.demos import MANIFEST, collect_demos, refeature_demos
-from rimbench.training.trainer import TRAIN_CONFIGS, train
+from rimbench.training.trainer import TRAIN_CONFIGS, export_checkpoint, train
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -466,6 +468,7 @@ def _reference(check: _Checker, table, where: str) -> dict:
 
 
 # ----------------------------------------------------------------------------- stages
+INFERENCE_CHECKPOINT = "inference.safetensors"   # in each training run's folder
 
 class _Stages:
     """stages/KEY.json: a finished stage, the settings it was made from and its outputs."""
@@ -622,7 +625,12 @@ class _StudyRun:
                      command=f"rimbench study {self.study.path}", progress=self.progress,
                      threads=recipe["threads"], seed=trains["seed"], blind=recipe["blind"],
                      goal_swap=recipe["goal_swap"], **overrides)
-        return {"checkpoint": str(best)}
+        # evaluated from the float16 inference export, as a shipped checkpoint is: it is what
+        # the study folder keeps in the repository (about 1 MB), so a clone evaluates without
+        # the demos; best/last (a cpu-small RIM's are 13 MB with its auxiliary heads) and the
+        # optimiser state stay out of git (.gitignore)
+        export = export_checkpoint(best, run / INFERENCE_CHECKPOINT)
+        return {"checkpoint": str(export), "trained": str(best)}
 
     def _dagger_round(self, variant: Variant, round_: int, learner: str) -> str:
         """DAgger round `round_`: `learner` drives, the expert labels; each round on houses

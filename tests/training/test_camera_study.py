@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
+from safetensors import safe_open
 
 from rimbench.cli import main
 from rimbench.errors import RimbenchError
@@ -259,6 +261,13 @@ def test_model_variants_train_their_own_model_in_processes_of_their_own(study):
     assert info["policy"] == "rim" and info["train_config"]["seed"] == 1
     assert (info["model_config"]["map_h"], info["model_config"]["map_w"]) == (1, 1)
     assert info["model_config"]["aux_map"] is False and info["model_config"]["goal_detector"] is True
+    # evaluated from the float16 inference export, which the repository keeps (not best/last)
+    made = json.loads((out / "stages" / "train-rim-1x1-round-0.json").read_text())["outputs"]
+    assert Path(made["checkpoint"]).name == "inference.safetensors"
+    assert Path(made["trained"]).name == "best.safetensors" and Path(made["trained"]).is_file()
+    with safe_open(made["checkpoint"], "pt") as f:
+        assert {f.get_tensor(k).dtype for k in f.keys() if f.get_tensor(k).is_floating_point()} == {torch.float16}
+        assert not any(k.startswith(("vp_head", "sem_head")) for k in f.keys())   # aux heads left out
     assert json.loads((out / "eval" / "rim-1x1" / "run.json").read_text())["policy_spec"] == "rim"
     result = CliRunner().invoke(camera_study, [str(path), "--out", str(out), "--variant", "gru"])
     assert result.exit_code == 0, result.output
