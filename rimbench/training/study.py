@@ -470,6 +470,7 @@ def _reference(check: _Checker, table, where: str) -> dict:
 # ----------------------------------------------------------------------------- stages
 INFERENCE_CHECKPOINT = "inference.safetensors"   # in each training run's folder
 
+
 class _Stages:
     """stages/KEY.json: a finished stage, the settings it was made from and its outputs."""
 
