@@ -559,6 +559,38 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
                f"{val.get('near_map') if val.get('near_map') is None else round(val['near_map'], 3)}")
 
 
+@encoders.command("pretrain-cells")
+@click.option("--benchmark", "benchmark_name", default="objectnav-habitat", show_default=True,
+              help="benchmark whose robot and camera render the frames")
+@click.option("--houses", type=int, default=100, show_default=True,
+              help="the first N houses of the train split")
+@click.option("--frames", type=int, default=40000, show_default=True)
+@click.option("--epochs", type=int, default=10, show_default=True)
+@click.option("--batch", type=int, default=256, show_default=True)
+@click.option("--lr", type=float, default=1e-3, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--encoder", default=None, help="small-cnn encoder file (default: the shipped one)")
+@click.option("--threads", type=int, default=1, show_default=True, help="torch CPU threads")
+@click.option("--out", type=click.Path(dir_okay=False),
+              default="baselines/encoders/small-cnn-cells.safetensors", show_default=True,
+              help="cell head file to write (safetensors)")
+@user_errors
+def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, seed, encoder,
+                            threads, out):
+    """Train the goal-cell head (where in the frame each category is) on a frozen encoder."""
+    import torch
+
+    from rimbench.training.pretrain import pretrain_cell_head
+
+    if threads < 1:
+        raise RimbenchError(f"--threads={threads}: must be >= 1")
+    torch.set_num_threads(threads)
+    path = pretrain_cell_head(out, benchmark=benchmark_name, houses=houses, frames=frames,
+                              epochs=epochs, batch=batch, lr=lr, seed=seed, encoder=encoder,
+                              provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
+    click.echo(f"wrote {path}")
+
+
 @main.command("train")
 # the model kinds of rimbench.policies.registry (spelled out: that import costs the CLI's
 # startup a second; tests/test_cli.py checks they agree)

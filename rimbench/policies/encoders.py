@@ -235,8 +235,12 @@ class ConvTower(nn.Module):
         self.body = nn.Sequential(*layers)
         self.out_dim = out_dim
 
+    def maps(self, x: torch.Tensor) -> torch.Tensor:
+        """The final feature map (B, out_dim, h, w), before pooling."""
+        return self.body(x)
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.body(x).mean(dim=(2, 3))
+        return self.maps(x).mean(dim=(2, 3))
 
 
 class SmallCNN(nn.Module):
@@ -270,6 +274,10 @@ class SmallCNN(nn.Module):
     def forward(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Preprocessed inputs -> (rgb features, depth features)."""
         return self.rgb(rgb), self.depth(depth)
+
+    def maps(self, rgb: torch.Tensor, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Preprocessed inputs -> the two towers' final feature maps (unpooled)."""
+        return self.rgb.maps(rgb), self.depth.maps(depth)
 
 
 def _encoder_meta(kind: str, config: dict, rgb_dim: int, depth_dim: int, provenance: dict) -> dict:

@@ -6,6 +6,8 @@
   per-category `presence`, `area` and `near` targets.
 - `pretrain_small_encoder(...)`: trains `SmallCNNEncoder` with auxiliary heads on them,
   drops the heads and saves the frozen encoder with its provenance.
+- `pretrain_cell_head(...)`: trains the goal-cell head (rimbench.policies.cells) on a frozen
+  encoder's final maps of such frames, against their per-cell category fractions.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from tqdm import tqdm
 import rimbench
 from rimbench.errors import RimbenchError
 from rimbench.io import check_writable
-from rimbench.policies.encoders import SmallCNN, SmallCNNConfig, SmallCNNEncoder
+from rimbench.policies.cells import CELLS, CellDetector, CellHead, encoder_maps, semantic_cells, to_uint8
+from rimbench.policies.encoders import SmallCNN, SmallCNNConfig, SmallCNNEncoder, load_encoder
 from rimbench.resources import source_revision
 from rimbench.robots.embodiment import get_embodiment
 from rimbench.scenes.house import load_house, view_region
@@ -56,6 +59,7 @@ class FrameSet:
     presence: np.ndarray     # (N, C) bool
     area: np.ndarray         # (N, C) float32 pixel fraction
     near: np.ndarray         # (N, C) bool: present and standing in its view region
+    cells: np.ndarray        # (N, C, G) uint8: per-cell category fractions x 255 (policies.cells)
     house: np.ndarray        # (N,) int64 house seed of each frame
     pose: np.ndarray         # (N, 4) float64 x, y, yaw (rad), camera tilt (deg)
     categories: tuple[str, ...]
@@ -71,7 +75,8 @@ class FrameSet:
         """Frames at `index` (a slice gives views, no copy)."""
         index = index if isinstance(index, slice) else np.asarray(index)
         return FrameSet(self.rgb[index], self.depth[index], self.presence[index],
-                        self.area[index], self.near[index], self.house[index], self.pose[index],
+                        self.area[index], self.near[index], self.cells[index], self.house[index],
+                        self.pose[index],
                         self.categories, self.depth_range, self.camera, self.benchmark, dict(self.info))
 
 
@@ -209,7 +214,7 @@ def _empty_frames(recipe: _FrameRecipe, seeds: list[int]) -> FrameSet:
     return FrameSet(rgb=np.empty((n, H, W, 3), dtype=np.uint8),
                     depth=np.empty((n, H, W, 1), dtype=np.float16),
                     presence=np.zeros((n, C), dtype=bool), area=np.zeros((n, C), dtype=np.float32),
-                    near=np.zeros((n, C), dtype=bool),
+                    near=np.zeros((n, C), dtype=bool), cells=np.zeros((n, C, CELLS), dtype=np.uint8),
                     house=np.repeat(np.asarray(seeds, dtype=np.int64), recipe.per_house),
                     pose=np.zeros((n, 4), dtype=np.float64),
                     categories=tuple(recipe.bench.categories),
@@ -259,6 +264,7 @@ def _render_house(recipe: _FrameRecipe, seed: int, frames: FrameSet, start: int,
             seg = frame.segmentation
             semantic = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
             frames.presence[k], frames.area[k] = semantic_targets(semantic, len(categories))
+            frames.cells[k] = to_uint8(semantic_cells(semantic, len(categories)))
             # "a stop here for this category would be at its goal"
             frames.near[k] = frames.presence[k] & _in_regions(nav, regions, positions[i])
             bar.update(1)
@@ -483,7 +489,7 @@ def _recalibrate_batchnorm(net, data: _Batches, max_frames: int = 2048, batch: i
 def _fmt(metrics: dict) -> str:
     keys = ("loss", "rgb_presence", "rgb_area", "depth_map", "depth_presence", "near",
             "rgb_presence_acc", "rgb_presence_map", "depth_presence_map", "near_map",
-            "depth_map_l1_m")
+            "depth_map_l1_m", "cell_map", "frame_presence_map")
     return " ".join(f"{k} {metrics[k]:.4f}" for k in keys
                     if k in metrics and metrics[k] is not None)
 
@@ -683,4 +689,105 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
     path = encoder.save(out_path)
     log(f"wrote {path}: encoder {encoder.fingerprint}, val "
         f"{_fmt({k: final_val.get(k) for k in ('loss', 'rgb_presence_map', 'near_map', 'depth_map_l1_m')})}")
+    return path
+
+
+# ----------------------------------------------------------------------------- goal cells
+
+CELL_PRESENT = 0.01     # a category is in a cell from 1% of its pixels (~10 at 120 x 160): AP labels
+
+
+def _frozen_maps(encoder: SmallCNNEncoder, frames: FrameSet, batch: int = 128) -> torch.Tensor:
+    """The encoder's two final maps of every frame, (N, rgb_dim + depth_dim, h, w) float16."""
+    out = None
+    with torch.no_grad():
+        for start in range(0, len(frames), batch):
+            stop = min(len(frames), start + batch)
+            *_, maps = encoder_maps(encoder, torch.from_numpy(frames.rgb[start:stop]),
+                                    torch.from_numpy(frames.depth[start:stop, ..., 0].astype(np.float32)))
+            if out is None:
+                out = torch.empty((len(frames), *maps.shape[1:]), dtype=torch.float16)
+            out[start:stop] = maps.half()
+    return out
+
+
+def _cell_metrics(head: CellHead, maps: torch.Tensor, targets: torch.Tensor, frames: FrameSet) -> dict:
+    """Validation: the BCE, the per-cell presence mAP (fraction >= CELL_PRESENT), and the
+    frame presence mAP from the highest cell (the pooled detector's measure)."""
+    head.eval()
+    with torch.no_grad():
+        logits = torch.cat([head(maps[i:i + 512].float()) for i in range(0, len(maps), 512)])
+        loss = F.binary_cross_entropy_with_logits(logits, targets.float() / 255.0)
+    prob = torch.sigmoid(logits).numpy()                         # (N, C, G)
+    C = prob.shape[1]
+    cell_scores = prob.transpose(0, 2, 1).reshape(-1, C)
+    cell_labels = (targets.numpy().transpose(0, 2, 1).reshape(-1, C) / 255.0) >= CELL_PRESENT
+    return {"loss": float(loss), "cell_map": mean_average_precision(cell_scores, cell_labels),
+            "frame_presence_map": mean_average_precision(prob.max(axis=2), frames.presence)}
+
+
+def pretrain_cell_head(out_path, benchmark="objectnav-habitat", houses: int = 100,
+                       frames: int = 40000, epochs: int = 10, batch: int = 256, lr: float = 1e-3,
+                       seed: int = 0, encoder=None, progress: bool = True,
+                       data: FrameSet | None = None, log=None, provenance: dict | None = None) -> Path:
+    """Train a CellHead on the frozen `encoder`'s (default: the shipped small-cnn) final maps
+    of `frames` frames of the first `houses` train houses (or a given FrameSet), against each
+    cell's category fractions (BCE on the soft fractions), and save it with its provenance.
+    AdamW, warm-up then cosine learning rate; about 10% of the houses held out."""
+    _check_pretrain_options(houses, frames, epochs, batch, lr)
+    check_writable(out_path, kind="file", what="cell head file")
+    log = log or tqdm.write
+    enc = load_encoder(encoder)
+    if not isinstance(enc, SmallCNNEncoder):
+        raise RimbenchError(f"goal cells need a small-cnn encoder, not {enc.name!r}")
+    t0 = time.perf_counter()
+    if data is None:
+        data = _pretrain_frames(benchmark, houses, frames, seed, progress, None, NEAR_PROB)
+    if len(data) < 2:
+        raise RimbenchError(f"the cell head needs at least 2 frames, got {len(data)}")
+    maps = _frozen_maps(enc, data)
+    targets = torch.from_numpy(data.cells)
+    collect_s = time.perf_counter() - t0
+    torch.manual_seed(int(seed))
+    head = CellHead(maps.shape[1], len(data.categories))
+    train_idx, val_idx, how = _split(data, seed)
+    optimizer = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=1e-4)
+    steps = math.ceil(len(train_idx) / int(batch))
+    lr_at = _warmup_cosine(lr, steps * int(epochs))
+    generator = torch.Generator().manual_seed(int(seed))
+    val = (maps[val_idx], targets[val_idx], data.subset(val_idx))
+    log(f"cell head: {len(train_idx)} train / {len(val_idx)} val frames ({how}), {steps} steps per epoch")
+    history, step, t_train = [], 0, time.perf_counter()
+    for epoch in range(int(epochs)):
+        head.train()
+        order = train_idx[torch.randperm(len(train_idx), generator=generator).numpy()]
+        total = 0.0
+        for b in range(steps):
+            rows = order[b * int(batch):(b + 1) * int(batch)]
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step)
+            loss = F.binary_cross_entropy_with_logits(head(maps[rows].float()),
+                                                      targets[rows].float() / 255.0)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            step += 1
+            total += float(loss) * len(rows)
+        metrics = _round(_cell_metrics(head, *val))
+        history.append({"epoch": epoch + 1, "train_loss": round(total / len(train_idx), 5), "val": metrics})
+        log(f"epoch {epoch + 1}/{epochs}  train loss {total / len(train_idx):.4f}  val: {_fmt(metrics)}")
+    record = {"tool": "rimbench.training.pretrain.pretrain_cell_head",
+              "command": (f"pretrain_cell_head({str(out_path)!r}, benchmark={data.benchmark!r}, "
+                          f"houses={houses}, frames={frames}, epochs={epochs}, batch={batch}, "
+                          f"lr={lr}, seed={seed})"),
+              "benchmark": data.benchmark, "camera": data.camera, "frames": len(data),
+              "houses": sorted(int(h) for h in np.unique(data.house)), "val_split": how,
+              "collect": dict(data.info), "val_metrics": history[-1]["val"], "history": history,
+              "collect_seconds": round(collect_s, 1),
+              "train_seconds": round(time.perf_counter() - t_train, 1),
+              "git_revision": source_revision(), "torch_version": torch.__version__,
+              **(provenance or {})}
+    detector = CellDetector(enc, head, record)
+    path = detector.save(out_path)
+    log(f"wrote {path}: cell head {detector.fingerprint}, val {_fmt(history[-1]['val'])}")
     return path

@@ -1,0 +1,239 @@
+"""Goal cells (beyond the paper): where in the frame the goal is, and how far away.
+
+The frame is cut into a `GRID` of 4 x 5 cells (the small-cnn's final feature map at its
+120 x 160 input, so one feature column per cell). Per cell and category: the share of the
+cell's pixels that show the category; per cell: its median depth. A pooled feature vector
+says "a toilet is somewhere in view"; the cells say "in the lower left, 1.2 m away", which is
+what turning to a goal and stopping within a metre of it need (docs/finding-objects.md: the
+stops a policy misses are at goals it sees, small in the frame).
+
+- `semantic_cells(semantic, C)` -> (…, C, G) ground-truth fractions (the env's semantic frame);
+- `depth_cells(depth, far)` -> (…, G) median depth / far clip, in [0, 1];
+- `CellHead`: a small conv on the frozen small-cnn's two final feature maps -> per cell and
+  category logits of that fraction (BCE on the soft ground-truth fractions), trained by
+  `rimbench encoders pretrain-cells` (rimbench.training.pretrain); the shipped one is
+  baselines/encoders/small-cnn-cells.safetensors;
+- `CellDetector`: encoder + head: frames -> the pooled features and the predicted fractions
+  in one pass; `load_cell_detector(spec)`;
+- `goal_cell_features(cells, depth, goal)` -> (…, 2G): the root of the goal's fraction per
+  cell (it spreads the small fractions of far objects) and that times the cell's depth, so
+  "how far is the goal" is one linear layer away (layers.ObservationEncoder).
+
+Demo shards store the cells as uint8 (x 255): `sem_cells`, `cells` (the head's) and
+`cell_depth` (rimbench.training.demos).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from rimbench.errors import RimbenchError
+from rimbench.io import atomic_write_bytes
+from rimbench.policies.checkpoint import load_safetensors, load_state_strict, read_bytes
+from rimbench.policies.encoders import BATCH_SIZE, SmallCNNEncoder, _check_inputs, load_encoder
+
+GRID = (4, 5)                       # rows x columns of cells
+CELLS = GRID[0] * GRID[1]
+FORMAT = "rimbench-cell-head-1"
+META_KEY = "rimbench_cell_head"
+HIDDEN = 128                        # CellHead's hidden channels
+
+
+# ----------------------------------------------------------------------------- targets
+
+def _edges(n: int, parts: int) -> np.ndarray:
+    return np.rint(np.linspace(0, n, parts + 1)).astype(np.int64)
+
+
+def _blocks(image: np.ndarray, grid=GRID):
+    """Yield each cell's pixels (…, k) of image (…, H, W), row-major over the grid."""
+    rows, cols = _edges(image.shape[-2], grid[0]), _edges(image.shape[-1], grid[1])
+    for r in range(grid[0]):
+        for c in range(grid[1]):
+            block = image[..., rows[r]:rows[r + 1], cols[c]:cols[c + 1]]
+            yield block.reshape(*image.shape[:-2], -1)
+
+
+def semantic_cells(semantic: np.ndarray, num_categories: int, grid=GRID) -> np.ndarray:
+    """semantic (…, H, W[, 1]) int category ids (-1 = none) -> (…, C, G) float32: per cell
+    the fraction of its pixels showing each category."""
+    sem = np.asarray(semantic)
+    if sem.shape[-1] == 1 and sem.ndim >= 3:
+        sem = sem[..., 0]
+    lead = sem.shape[:-2]
+    n, width = int(np.prod(lead)), num_categories + 1
+    out = np.zeros((n, num_categories, grid[0] * grid[1]), np.float32)
+    for g, block in enumerate(_blocks(sem.reshape(n, *sem.shape[-2:]), grid)):
+        ids = np.where(block >= 0, block, num_categories).astype(np.int64)
+        ids += width * np.arange(n)[:, None]
+        counts = np.bincount(ids.ravel(), minlength=n * width).reshape(n, width)
+        out[:, :, g] = counts[:, :num_categories] / float(block.shape[-1])
+    return out.reshape(*lead, num_categories, grid[0] * grid[1])
+
+
+def depth_cells(depth: np.ndarray, far: float, grid=GRID) -> np.ndarray:
+    """depth (…, H, W[, 1]) metres -> (…, G) float32: each cell's median depth / far, in
+    [0, 1] (non-finite pixels read as far)."""
+    d = np.asarray(depth, np.float32)
+    if d.shape[-1] == 1 and d.ndim >= 3:
+        d = d[..., 0]
+    d = np.clip(np.nan_to_num(d, nan=far, posinf=far, neginf=0.0) / float(far), 0.0, 1.0)
+    return np.stack([np.median(b, axis=-1) for b in _blocks(d, grid)], axis=-1).astype(np.float32)
+
+
+def to_uint8(x: np.ndarray) -> np.ndarray:
+    """[0, 1] floats -> uint8 (x 255, rounded): how shards store cells."""
+    return np.rint(np.clip(np.asarray(x, np.float32), 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def from_uint8(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, np.float32) / 255.0
+
+
+def goal_cell_features(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """cells (…, C, G) fractions, depth (…, G) in [0, 1], goal (…) long -> (…, 2G):
+    [sqrt(goal fraction) per cell, the same times the cell's depth]."""
+    index = goal.reshape(*goal.shape, 1, 1).expand(*goal.shape, 1, cells.shape[-1])
+    root = cells.gather(-2, index).squeeze(-2).clamp_min(0.0).sqrt()
+    return torch.cat([root, root * depth.to(root.dtype)], dim=-1)
+
+
+# ----------------------------------------------------------------------------- the head
+
+class CellHead(nn.Module):
+    """The frozen encoder's two final maps (B, rgb_dim + depth_dim, h, w) -> per-cell
+    category logits (B, C, h * w): a 3 x 3 conv (neighbouring cells see an object's edges),
+    ReLU, a 1 x 1 conv."""
+
+    def __init__(self, in_channels: int, num_categories: int, hidden: int = HIDDEN):
+        super().__init__()
+        self.in_channels, self.num_categories, self.hidden = in_channels, num_categories, hidden
+        self.net = nn.Sequential(nn.Conv2d(in_channels, hidden, 3, padding=1), nn.ReLU(),
+                                 nn.Conv2d(hidden, num_categories, 1))
+
+    def forward(self, maps: torch.Tensor) -> torch.Tensor:
+        return self.net(maps).flatten(2)
+
+    def config(self) -> dict:
+        return {"in_channels": self.in_channels, "num_categories": self.num_categories,
+                "hidden": self.hidden, "grid": list(GRID)}
+
+
+def encoder_maps(encoder: SmallCNNEncoder, rgb: torch.Tensor, depth: torch.Tensor):
+    """Raw batches (B,H,W,3) uint8 and (B,H,W) metres -> (pooled rgb, pooled depth, maps
+    (B, rgb_dim + depth_dim, h, w)); the pooled features equal encoder.encode's."""
+    net = encoder.net
+    r, d = net.maps(net.preprocess_rgb(rgb), net.preprocess_depth(depth))
+    return r.mean(dim=(2, 3)), d.mean(dim=(2, 3)), torch.cat([r, d], dim=1)
+
+
+class CellDetector:
+    """A small-cnn encoder and a CellHead trained on its maps (see the module docstring)."""
+
+    def __init__(self, encoder: SmallCNNEncoder, head: CellHead, provenance: dict | None = None,
+                 source: str | None = None):
+        if not isinstance(encoder, SmallCNNEncoder):
+            raise RimbenchError(f"goal cells need a small-cnn encoder, not {encoder.name!r}")
+        self.encoder, self.head = encoder, head.eval().requires_grad_(False)
+        self.provenance, self.source = dict(provenance or {}), source
+        channels = encoder.rgb_dim + encoder.depth_dim
+        if head.in_channels != channels:
+            raise RimbenchError(f"cell head {source or ''}: reads {head.in_channels} channels, "
+                                f"encoder {encoder.fingerprint} gives {channels}".replace("  ", " "))
+        h, w = encoder.input_size
+        with torch.no_grad():
+            *_, maps = encoder_maps(encoder, torch.zeros(1, h, w, 3, dtype=torch.uint8),
+                                    torch.zeros(1, h, w))
+        if tuple(maps.shape[-2:]) != GRID:
+            raise RimbenchError(f"encoder {encoder.fingerprint}: its final map is "
+                                f"{tuple(maps.shape[-2:])}, goal cells need {GRID}")
+        digest = hashlib.sha256(json.dumps({"encoder": encoder.fingerprint, **head.config()},
+                                           sort_keys=True).encode())
+        for key, t in sorted(head.state_dict().items()):
+            digest.update(key.encode() + t.detach().float().cpu().numpy().tobytes())
+        self.fingerprint = digest.hexdigest()[:16]
+
+    @property
+    def num_categories(self) -> int:
+        return self.head.num_categories
+
+    def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Frames -> (rgb features, depth features, cells (N, C, G) predicted fractions),
+        float32; the features are the encoder's own."""
+        rgb, depth = _check_inputs(rgb, depth)
+        n, enc = rgb.shape[0], self.encoder
+        out = (np.empty((n, enc.rgb_dim), np.float32), np.empty((n, enc.depth_dim), np.float32),
+               np.empty((n, self.num_categories, CELLS), np.float32))
+        enc._eval()
+        with torch.no_grad():
+            for start in range(0, n, BATCH_SIZE):
+                stop = min(n, start + BATCH_SIZE)
+                r = torch.from_numpy(np.ascontiguousarray(rgb[start:stop]))
+                d = torch.from_numpy(np.ascontiguousarray(depth[start:stop], dtype=np.float32))
+                fr, fd, maps = encoder_maps(enc, r, d)
+                out[0][start:stop], out[1][start:stop] = fr.numpy(), fd.numpy()
+                out[2][start:stop] = torch.sigmoid(self.head(maps)).numpy()
+        return out
+
+    # -- files ---------------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """The head (its weights, config, encoder fingerprint, provenance), atomically."""
+        from safetensors.torch import save as st_save
+
+        meta = {"format": FORMAT, "config": self.head.config(), "fingerprint": self.fingerprint,
+                "encoder_fingerprint": self.encoder.fingerprint, "provenance": self.provenance}
+        tensors = {k: v.detach().cpu().contiguous().clone() for k, v in self.head.state_dict().items()}
+        return atomic_write_bytes(path, st_save(tensors, metadata={META_KEY: json.dumps(meta, sort_keys=True)}))
+
+    @classmethod
+    def load(cls, path, encoder=None) -> "CellDetector":
+        """A head file on `encoder` (default: the shipped small-cnn); the file's encoder
+        fingerprint must be the encoder's."""
+        meta_raw, state = load_safetensors(read_bytes(path, "cell head file"), path, "cell head file")
+        try:
+            meta = json.loads(meta_raw[META_KEY])
+            config = meta["config"]
+            if meta.get("format") != FORMAT:
+                raise ValueError(f"format {meta.get('format')!r}")
+            head = CellHead(int(config["in_channels"]), int(config["num_categories"]), int(config["hidden"]))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise RimbenchError(f"cell head file {path}: not a {FORMAT} file ({exc})") from None
+        load_state_strict(head, state, f"cell head file {path}")
+        encoder = load_encoder(encoder)
+        if meta.get("encoder_fingerprint") != encoder.fingerprint:
+            raise RimbenchError(f"cell head file {path} was trained on encoder "
+                                f"{meta.get('encoder_fingerprint')}, not {encoder.fingerprint}")
+        detector = cls(encoder, head, meta.get("provenance"), source=str(path))
+        if meta.get("fingerprint") not in (None, detector.fingerprint):
+            raise RimbenchError(f"cell head file {path}: corrupt (weights do not match the stored "
+                                f"fingerprint {meta.get('fingerprint')})")
+        return detector
+
+
+def shipped_cell_head() -> Path:
+    from rimbench.resources import data_path
+
+    return data_path("baselines", "encoders", "small-cnn-cells.safetensors")
+
+
+_CACHE: dict = {}
+
+
+def load_cell_detector(spec=None, encoder=None) -> CellDetector:
+    """The cell detector of head file `spec` (None or "": the shipped one) on `encoder`,
+    cached per (file, modification time, encoder) in this process."""
+    path = Path(spec) if spec else shipped_cell_head()
+    if not path.is_file():
+        hint = ("build it with `rimbench encoders pretrain-cells`" if not spec
+                else "pass an existing head file")
+        raise RimbenchError(f"cell head file {path}: file not found ({hint})")
+    key = (str(path.resolve()), path.stat().st_mtime_ns, str(encoder))
+    if key not in _CACHE:
+        _CACHE[key] = CellDetector.load(path, encoder)
+    return _CACHE[key]
