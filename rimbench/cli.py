@@ -493,9 +493,14 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, backend, add
 @click.option("--workers", type=int, default=1, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the redrawn depth noise")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="new demo folder")
+@click.option("--cells", is_flag=True,
+              help="add the goal cells (where each category is in the frame, per-cell depth) "
+                   "for --goal-cells models")
+@click.option("--cell-head", default=None, type=click.Path(dir_okay=False),
+              help="with --cells: this cell head file (default: the shipped one)")
 @camera_options
 @user_errors
-def demos_refeature(source, encoder, workers, seed, out, camera):
+def demos_refeature(source, encoder, workers, seed, out, cells, cell_head, camera):
     """Copy demo folder SOURCE with another encoder's features (re-rendered at the recorded
     poses; resumable).
 
@@ -503,9 +508,12 @@ def demos_refeature(source, encoder, workers, seed, out, camera):
     image size); each step's tilt keeps its offset from the camera's own tilt."""
     from rimbench.training.demos import demo_summary, refeature_demos
 
+    if cell_head and not cells:
+        raise RimbenchError("--cell-head needs --cells")
     with camera_option_errors(camera):
         demo_set = refeature_demos(source, out, encoder=encoder, workers=workers, seed=seed,
                                    camera=camera or None,
+                                   cells=(cell_head or "") if cells else None,
                                    command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
@@ -621,6 +629,10 @@ def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, s
               show_default=True,
               help="with --goal-detector: its scores from the frozen features, or from the env's "
                    "semantic frame (privileged, like FBE: an upper bound for goal perception)")
+@click.option("--goal-cells", type=click.Choice(["learned", "ground-truth"]), default=None,
+              help="beyond the paper: where in the frame the goal is and how far (4 x 5 cells), "
+                   "from the cell head or the env's semantic frame (privileged); needs demos "
+                   "refeatured with --cells")
 @click.option("--aux", default="all", show_default=True,
               help="rim auxiliary tasks: all, none or a comma list of visual,map,semantic")
 @click.option("--no-prev-action", is_flag=True,
@@ -662,8 +674,8 @@ def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, s
                    "e.g. encoder.rgb,encoder.depth")
 @user_errors
 def train_command(policy, config_name, demo_dir, out, resume, epochs, window, map_size, no_map_positions,
-                  no_agent_pose, goal_film, goal_detector, visit_map, detector_source, aux, no_prev_action,
-                  goal_swap, blind, prev_action_source, seed, threads, device, precision, batch, export,
+                  no_agent_pose, goal_film, goal_detector, visit_map, detector_source, goal_cells, aux,
+                  no_prev_action, goal_swap, blind, prev_action_source, seed, threads, device, precision, batch, export,
                   export_inference, finetune_from, iterations, lr, freeze):
     """Behaviour-clone a policy on a demo folder (checkpoints, CSV + TensorBoard logs), or
     fine-tune a checkpoint on a few demos or robot recordings (--finetune)."""
@@ -678,6 +690,7 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, window, ma
                         "--no-agent-pose": no_agent_pose, "--goal-film": goal_film,
                         "--goal-detector": goal_detector, "--visit-map": visit_map, "--aux": aux != "all",
                         "--detector-source": detector_source != "learned",
+                        "--goal-cells": goal_cells is not None,
                         "--no-prev-action": no_prev_action}
         given = [name for name, on in architecture.items() if on]
         if given:
@@ -711,6 +724,8 @@ def train_command(policy, config_name, demo_dir, out, resume, epochs, window, ma
         raise RimbenchError(f"--detector-source {detector_source} needs --goal-detector")
     if goal_detector:
         model.update(goal_detector=True, detector_source=detector_source)
+    if goal_cells:
+        model.update(goal_cells=True, cell_source=goal_cells)
     if goal_swap < 0:
         raise RimbenchError(f"--goal-swap {goal_swap}: a loss weight, >= 0")
     overrides = {"seed": seed, "goal_swap": goal_swap, "blind": blind, "prev_action": prev_action_source}

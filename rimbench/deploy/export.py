@@ -89,12 +89,12 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     context = PolicyContext.from_benchmark(bench)
     kwargs = {"checkpoint": checkpoint} if checkpoint else {}
     policy = make_policy(policy_name, context, **kwargs)
-    if policy.model.config.goal_detector and policy.model.config.detector_source == "ground-truth":
+    if policy.ground_truth_goal or policy.ground_truth_cells:
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")
-    if policy.model.config.visit_map:
-        raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map, which the archive's "
-                            f"inputs do not carry yet: serve it with `rimbench serve` instead")
+    if policy.model.config.visit_map or policy.model.config.goal_cells:
+        raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map or goal cells, which "
+                            f"the archive's inputs do not carry yet: serve it with `rimbench serve` instead")
     lidar = bench.embodiment.lidar
     contract = Contract.from_context(context, policy_name, policy.needs,
                                      lidar.max_range if lidar else None)

@@ -9,7 +9,8 @@ Batch format (all models), a dict of tensors over a window of T steps:
 `objectgoal` (B,) long, `prev_action` (B,T) long (num_actions = none), `step` (B,T) long,
 `action` (B,T) long, `weight` (B,T) float, `mask` (B,T) bool (valid steps form a prefix);
 optional `map_target` (B,T,2,M,M), `sem_presence` (B,T,C), `sem_area` (B,T,C), `visits`
-(B,T,25) (rimbench.policies.visits).
+(B,T,25) (rimbench.policies.visits), `cells` (B,T,C,G) and `cell_depth` (B,T,G)
+(rimbench.policies.cells).
 One step at inference (`PolicyNet.step`) takes the same keys without T.
 """
 
@@ -28,8 +29,9 @@ DETECTOR_SOURCES = ("learned", "ground-truth")
 
 # Per-step inputs every model reads (the goal is per episode).
 STEP_KEYS = ("rgb", "depth", "gps", "compass", "prev_action", "step")
-# read only by a ground-truth goal detector (sem_*) or a visit_map model (visits)
-OPTIONAL_STEP_KEYS = ("sem_presence", "sem_area", "visits")
+# read only by a ground-truth goal detector (sem_*), a visit_map model (visits) or a
+# goal_cells model (cells, cell_depth)
+OPTIONAL_STEP_KEYS = ("sem_presence", "sem_area", "visits", "cells", "cell_depth")
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,8 @@ class ModelConfig:
     goal_detector: bool = False    # beyond the paper: the goal's detected presence/area in o_t
     detector_source: str = "learned"   # "ground-truth": the env's semantic frame instead (a diagnosis)
     visit_map: bool = False        # beyond the paper: how often the cells around were visited, in o_t
+    goal_cells: bool = False       # beyond the paper: where in the frame the goal is, how far, in o_t
+    cell_source: str = "learned"   # "ground-truth": from the env's semantic frame (a diagnosis)
     rgb_dim: int = 2048            # frozen encoder feature sizes
     depth_dim: int = 2048
     num_categories: int = 21
@@ -75,9 +79,10 @@ class ModelConfig:
                 raise RimbenchError(f"ModelConfig.{name}={getattr(self, name)}: must be >= 1")
         if not 0.0 <= self.dropout < 1.0:
             raise RimbenchError(f"ModelConfig.dropout={self.dropout}: must be in [0, 1)")
-        if self.detector_source not in DETECTOR_SOURCES:
-            raise RimbenchError(f"ModelConfig.detector_source={self.detector_source!r}: expected one of "
-                                f"{', '.join(DETECTOR_SOURCES)}")
+        for name in ("detector_source", "cell_source"):
+            if getattr(self, name) not in DETECTOR_SOURCES:
+                raise RimbenchError(f"ModelConfig.{name}={getattr(self, name)!r}: expected one of "
+                                    f"{', '.join(DETECTOR_SOURCES)}")
 
     # token slot widths: paper split 128/256/32/32/32/32 for d = 512, same fractions otherwise
     @property

@@ -10,6 +10,8 @@ step embedding, the transformer encoder, and `PolicyNet`, the models' common bas
 - `GoalDetector` (goal_detector, beyond the paper): per-category presence and pixel fraction
   from the frozen features, supervised by the demos' semantic targets; the goal category's
   two scores are added to the goal slot.
+- `goal_cells` (beyond the paper): where in the frame the goal is and how far
+  (rimbench.policies.cells.goal_cell_features), through a Linear, added to the goal slot.
 - `visit_map` (beyond the paper): the egocentric visit grid (rimbench.policies.visits),
   through a Linear, is added to the previous-action slot.
 - `sinusoidal_embedding`: the step-index embedding added to o_t in the transformer models.
@@ -27,6 +29,7 @@ import torch
 from torch import nn
 
 from rimbench.errors import RimbenchError
+from rimbench.policies.cells import CELLS, goal_cell_features
 from rimbench.policies.config import OPTIONAL_STEP_KEYS, STEP_KEYS, ModelConfig
 from rimbench.policies.losses import combine_losses
 from rimbench.policies.visits import FEATURES as VISIT_FEATURES
@@ -107,6 +110,7 @@ class ObservationEncoder(nn.Module):
         self.detector = GoalDetector(c) if c.goal_detector else None
         self.detection = nn.Linear(2, s) if c.goal_detector else None
         self.visits = nn.Linear(VISIT_FEATURES, s) if c.visit_map else None
+        self.cells = nn.Linear(2 * CELLS, s) if c.goal_cells else None
         # slot offsets in the token
         self.visual_slice = slice(0, c.depth_width + c.rgb_width)                     # depth + rgb
         self.pose_slice = slice(c.depth_width + c.rgb_width, c.depth_width + c.rgb_width + 2 * s)
@@ -143,6 +147,11 @@ class ObservationEncoder(nn.Module):
         goal_slot = self.goal(goal)
         if self.detector is not None:
             goal_slot = goal_slot + self.detection(self.goal_scores(obs, goal))
+        if self.cells is not None:
+            if "cells" not in obs or "cell_depth" not in obs:
+                raise RimbenchError("a goal_cells model needs `cells` and `cell_depth` in its "
+                                    "inputs (rimbench.policies.cells)")
+            goal_slot = goal_slot + self.cells(goal_cell_features(obs["cells"], obs["cell_depth"], goal))
         prev = obs["prev_action"]
         if not self.config.prev_action_input:
             prev = torch.full_like(prev, self.config.num_actions)     # the "none" token

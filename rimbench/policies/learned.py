@@ -47,6 +47,7 @@ import torch
 from rimbench.errors import RimbenchError
 from rimbench.io import file_sha256
 from rimbench.policies.base import Policy, PolicyContext, episode_rng
+from rimbench.policies.cells import depth_cells, from_uint8, load_cell_detector, semantic_cells, to_uint8
 from rimbench.policies.checkpoint import load_checkpoint, update_checkpoint_extra
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.inference import (CollisionMask, LidarGuard, assign_state, extend_state,
@@ -180,7 +181,8 @@ class LearnedPolicy(Policy):
             self.guard = LidarGuard(context.lidar_angles, context.robot_radius, lidar_guard, self.num_envs)
             self.needs = frozenset({"lidar"})
         self.ground_truth_goal = cfg.goal_detector and cfg.detector_source == "ground-truth"
-        if self.ground_truth_goal:   # privileged: reads the semantic frame, as FBE does
+        self.ground_truth_cells = cfg.goal_cells and cfg.cell_source == "ground-truth"
+        if self.ground_truth_goal or self.ground_truth_cells:   # privileged: the semantic frame, as FBE's
             self.needs = self.needs | {"semantic"}
 
     def _load(self, context: PolicyContext, checkpoint: str | None, encoder: str | None) -> None:
@@ -215,6 +217,13 @@ class LearnedPolicy(Policy):
         if cfg.num_categories != len(context.categories):
             raise RimbenchError(f"checkpoint {path} knows {cfg.num_categories} categories, the "
                                 f"benchmark has {len(context.categories)}")
+        self.cell_detector = None
+        if cfg.goal_cells and cfg.cell_source == "learned":   # the head its demos were made with
+            self.cell_detector = load_cell_detector(demo_config.get("cell_head") or None, self.encoder)
+            want = demo_config.get("cell_head_fingerprint")
+            if want and want != self.cell_detector.fingerprint:
+                raise RimbenchError(f"checkpoint {path} was trained on goal cells of head {want}, "
+                                    f"but {self.cell_detector.source} is {self.cell_detector.fingerprint}")
 
     def _inference_rules(self, **given) -> dict:
         """Each rule as given, else as the checkpoint recommends, else the built-in default;
@@ -319,8 +328,11 @@ class LearnedPolicy(Policy):
     def _step_inputs(self, observations: dict, idx: np.ndarray, gps: np.ndarray,
                      compass: np.ndarray) -> dict:
         """The model's step inputs (PolicyNet.step) for slots idx."""
-        rgb, depth = self.encoder.encode(np.asarray(observations["rgb"])[idx],
-                                         np.asarray(observations["depth"], np.float32)[idx])
+        frames = (np.asarray(observations["rgb"])[idx], np.asarray(observations["depth"], np.float32)[idx])
+        if self.cell_detector is not None:
+            rgb, depth, cells = self.cell_detector.detect(*frames)
+        else:
+            rgb, depth = self.encoder.encode(*frames)
         obs_t = {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth),
                  "gps": torch.from_numpy(gps[idx]), "compass": torch.from_numpy(compass[idx]),
                  "prev_action": torch.from_numpy(self.slots.prev_action[idx]),
@@ -329,14 +341,21 @@ class LearnedPolicy(Policy):
         if self.model.config.visit_map:   # the pose of each model step, as in training
             obs_t["visits"] = torch.from_numpy(np.stack(
                 [self.slots.visits[i].step(gps[i], compass[i, 0]) for i in idx]))
-        if self.ground_truth_goal:
+        if self.ground_truth_goal or self.ground_truth_cells:
             if "semantic" not in observations:
                 raise RimbenchError(f"checkpoint {self.checkpoint} reads the ground-truth goal: "
                                     "make the env with semantic=True")
-            presence, area = semantic_targets(np.asarray(observations["semantic"])[idx],
-                                              self.model.config.num_categories)
+            semantic = np.asarray(observations["semantic"])[idx]
+        if self.ground_truth_goal:
+            presence, area = semantic_targets(semantic, self.model.config.num_categories)
             obs_t["sem_presence"] = torch.from_numpy(presence.astype(np.float32))
             obs_t["sem_area"] = torch.from_numpy(area)
+        if self.model.config.goal_cells:   # quantised as the demos store them
+            if self.ground_truth_cells:
+                cells = semantic_cells(semantic, self.model.config.num_categories)
+            obs_t["cells"] = torch.from_numpy(from_uint8(to_uint8(cells)))
+            obs_t["cell_depth"] = torch.from_numpy(from_uint8(to_uint8(
+                depth_cells(frames[1], self.context.camera.depth_range[1]))))
         return obs_t
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:

@@ -18,6 +18,8 @@ A shard (`house_<seed>.npz`) holds every step of its episodes, concatenated, wit
     map: the egocentric 2 x 48 x 48 obstacle / explored target after integrating o_t
          (np.packbits, 576 bytes),
     presence: per-category presence bits (np.packbits), area: pixel fractions (float16),
+    with a cell head (`demos refeature --cells`, rimbench.policies.cells), x 255 as uint8:
+    sem_cells (C, G) ground-truth and cells (C, G) predicted per-cell fractions, cell_depth (G),
 
 and `episodes_json` the per-episode record (id, scene, goal, success, spl, geodesic, steps).
 About 1.4 kB a step with the cpu-small encoder.
@@ -54,6 +56,7 @@ from tqdm import tqdm
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable, file_sha256
 from rimbench.policies.base import NEEDS, PolicyContext, make_policy
+from rimbench.policies.cells import CELLS, depth_cells, load_cell_detector, semantic_cells, to_uint8
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
@@ -99,6 +102,8 @@ class DemoConfig:
     skip_houses: int = 0               # the collection starts at the split's house number this
     camera: dict = dataclasses.field(default_factory=dict)   # CameraSpec.to_dict of the frames'
     shard: str = ""                    # "I/N": this folder holds the I-th of N parts of the houses
+    cell_head: str = ""                # goal cells (refeature --cells): the head file ...
+    cell_head_fingerprint: str = ""    # ... and its fingerprint ("": no cells in the shards)
 
 
 def _full_config(config: dict) -> dict:
@@ -159,6 +164,7 @@ class _StepRecorder:
         self.steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
 
 
+CELL_COLUMNS = ("sem_cells", "cells", "cell_depth")   # with a cell head
 SHARD_COLUMNS = ("action", "label", "gps", "compass", "tilt", "collided", "position", "yaw",
                  "rgb", "depth", "map", "presence", "area")
 
@@ -527,6 +533,7 @@ class _RefeatureJob:
     rng_seed: int
     camera: dict              # CameraSpec.to_dict of the new frames
     tilt_shift: float = 0.0   # deg added to each recorded tilt: new camera tilt - source's
+    cell_head: str | None = None   # a head spec (policies.cells; "" the shipped one): add goal cells
 
 
 REFEATURE_CHUNK = 256   # frames rendered before one encoder call (bounds memory)
@@ -539,6 +546,7 @@ def _refeature_house(job: _RefeatureJob) -> int:
     bench = get_benchmark(job.benchmark)
     spec = CameraSpec.from_dict(job.camera)
     encoder = load_encoder(job.encoder)
+    cells = None if job.cell_head is None else load_cell_detector(job.cell_head, job.encoder)
     with np.load(job.source) as z:
         data = {k: z[k] for k in z.files}
     house = load_house(job.seed)
@@ -552,6 +560,10 @@ def _refeature_house(job: _RefeatureJob) -> int:
     n = len(data["action"])
     rgb_out = np.zeros((n, encoder.rgb_dim), np.float16)
     depth_out = np.zeros((n, encoder.depth_dim), np.float16)
+    C = len(bench.categories)
+    if cells is not None:
+        data.update(sem_cells=np.zeros((n, C, CELLS), np.uint8), cells=np.zeros((n, C, CELLS), np.uint8),
+                    cell_depth=np.zeros((n, CELLS), np.uint8))
     try:
         for start in range(0, n, REFEATURE_CHUNK):
             stop = min(n, start + REFEATURE_CHUNK)
@@ -565,12 +577,20 @@ def _refeature_house(job: _RefeatureJob) -> int:
                 frame = renderer.render(world.data, world.camera_id, depth_range=spec.depth_range,
                                         noise=spec.noise_model, rng=rng, segmentation=True)
                 seg = frame.segmentation
-                presence, area = semantic_targets(
-                    np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1), len(bench.categories))
+                semantic = np.where(seg >= 0, geom_category[np.maximum(seg, 0)], -1)
+                presence, area = semantic_targets(semantic, C)
                 data["presence"][t], data["area"][t] = np.packbits(presence), area
+                if cells is not None:
+                    data["sem_cells"][t] = to_uint8(semantic_cells(semantic, C))
+                    data["cell_depth"][t] = to_uint8(depth_cells(frame.depth, spec.depth_range[1]))
                 rgbs.append(frame.rgb)
                 depths.append(frame.depth[..., None])
-            r, d = encoder.encode(np.stack(rgbs), np.stack(depths).astype(np.float32))
+            frames = (np.stack(rgbs), np.stack(depths).astype(np.float32))
+            if cells is None:
+                r, d = encoder.encode(*frames)
+            else:
+                r, d, predicted = cells.detect(*frames)
+                data["cells"][start:stop] = to_uint8(predicted)
             rgb_out[start:stop], depth_out[start:stop] = r, d
     finally:
         renderer.close()
@@ -581,7 +601,7 @@ def _refeature_house(job: _RefeatureJob) -> int:
 
 def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, seed: int = 0,
                     command: str | None = None, progress: bool = True,
-                    camera: dict | None = None) -> "DemoSet":
+                    camera: dict | None = None, cells: str | None = None) -> "DemoSet":
     """Copy demo folder `source` to `out` with the per-step features of another frozen encoder.
 
     Each step is re-rendered at its recorded world pose and camera tilt (the source's camera,
@@ -591,8 +611,9 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     and the new camera is recorded. Everything else (actions, labels, poses, map and semantic
     targets, episode records) is copied unchanged, except the semantic targets (presence and
     area), recomputed from the new frames; the map targets stay those of the source camera
-    (only RIM's map head reads them). Resumable per shard like `collect_demos`; `out` must not hold
-    demos of another source, encoder or camera.
+    (only RIM's map head reads them). `cells` (a cell head file, "" the shipped one) adds the
+    goal cells (module docstring) of the new frames. Resumable per shard like `collect_demos`;
+    `out` must not hold demos of another source, encoder, camera or cell head.
     """
     source, out = Path(source), Path(out)
     if workers < 1:
@@ -610,6 +631,9 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     new_camera = bench.camera(base=source_camera, **(camera or {}))
     World(new_camera, embodiment=bench.embodiment)   # an unreachable camera fails before any work
     config.update(encoder=encoder, encoder_fingerprint=enc.fingerprint, camera=new_camera.to_dict())
+    if cells is not None:
+        head = load_cell_detector(cells, encoder)
+        config.update(cell_head=str(cells), cell_head_fingerprint=head.fingerprint)
     origin = {"demos": str(source), "encoder": src["config"].get("encoder"),
               "encoder_fingerprint": src["config"].get("encoder_fingerprint"),
               "command": src.get("command", ""), "git_revision": src.get("git_revision", ""),
@@ -617,8 +641,8 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     manifest = _read_manifest(out)
     if manifest is not None and (_full_config(manifest["config"]) != config
                                  or manifest.get("refeatured_from") != origin):
-        raise RimbenchError(f"{out}: holds demos of another source, encoder or camera; pick "
-                            f"another --out")
+        raise RimbenchError(f"{out}: holds demos of another source, encoder, camera or cell "
+                            f"head; pick another --out")
     done = {s["seed"] for s in (manifest or {}).get("shards", []) if (out / "shards" / s["shard"]).is_file()}
     shards = src["shards"]
     for s in shards:
@@ -626,7 +650,8 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
             raise RimbenchError(f"{source / 'shards' / s['shard']}: missing demo shard")
     shift = new_camera.tilt_deg - source_camera.tilt_deg
     jobs = [_RefeatureJob(config["benchmark"], encoder, s["seed"], str(source / "shards" / s["shard"]),
-                          str(out / "shards" / s["shard"]), int(seed), config["camera"], shift)
+                          str(out / "shards" / s["shard"]), int(seed), config["camera"], shift,
+                          cells)
             for s in shards if s["seed"] not in done]
     (out / "shards").mkdir(parents=True, exist_ok=True)
     manifest = {"format": FORMAT, "config": config,
@@ -669,6 +694,9 @@ class DemoEpisode:
     area: np.ndarray
     position: np.ndarray
     yaw: np.ndarray
+    sem_cells: np.ndarray | None = None   # (T, C, G) uint8, with a cell head (module docstring)
+    cells: np.ndarray | None = None
+    cell_depth: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.action)
@@ -712,7 +740,8 @@ class DemoSet:
                 self.manifest["sources"] = []
                 if len(folders) > 1:
                     self.manifest.pop("stats", None)   # the first folder's: recomputed for all
-            shared = ("benchmark", "encoder_fingerprint", "map_cells", "map_cell_m", "camera")
+            shared = ("benchmark", "encoder_fingerprint", "map_cells", "map_cell_m", "camera",
+                      "cell_head_fingerprint")
             differ = [f for f in shared if getattr(config, f) != getattr(self.config, f)]
             if differ:
                 raise RimbenchError(f"{folder}: demos with another {', '.join(differ)} than "
@@ -738,7 +767,14 @@ class DemoSet:
                     label=data.get("label", data["action"])[s].astype(np.int64), gps=data["gps"][s],
                     compass=data["compass"][s], collided=data["collided"][s], rgb=data["rgb"][s],
                     depth=data["depth"][s], map_bits=data["map"][s], presence_bits=data["presence"][s],
-                    area=data["area"][s], position=data["position"][s], yaw=data["yaw"][s]))
+                    area=data["area"][s], position=data["position"][s], yaw=data["yaw"][s],
+                    **{k: data[k][s] for k in CELL_COLUMNS if k in data}))
+
+    def require_cells(self) -> None:
+        """Refuse demos without goal cells, in one line naming the folder and the fix."""
+        if not self.config.cell_head_fingerprint or any(ep.cells is None for ep in self.episodes):
+            raise RimbenchError(f"{self.root}: these demos hold no goal cells; add them with "
+                                f"`rimbench demos refeature {self.root} --out NEW --cells`")
 
     def __len__(self) -> int:
         return len(self.episodes)

@@ -252,7 +252,8 @@ def _prepare(parent: _Parent, demos, out: Path, cfg: FinetuneConfig, resume: boo
     if not math.isfinite(coefficient):
         raise RimbenchError(f"{demos.root}: no successful demonstrations to fine-tune on")
     seqs = training_sequences(demos, coefficient, parent.config.num_actions, with_map=on["map"],
-                              blind=cfg.blind, visits=parent.config.visit_map)
+                              blind=cfg.blind, visits=parent.config.visit_map,
+                              cells=parent.config.cell_source if parent.config.goal_cells else None)
     if not seqs:
         raise RimbenchError(f"{demos.root}: no successful demonstrations to fine-tune on")
     stats = demos.manifest.get("stats") or demos.stats()

@@ -772,7 +772,7 @@ def pretrain_cell_head(out_path, benchmark="objectnav-habitat", houses: int = 10
             loss.backward()
             optimizer.step()
             step += 1
-            total += float(loss) * len(rows)
+            total += float(loss.detach()) * len(rows)
         metrics = _round(_cell_metrics(head, *val))
         history.append({"epoch": epoch + 1, "train_loss": round(total / len(train_idx), 5), "val": metrics})
         log(f"epoch {epoch + 1}/{epochs}  train loss {total / len(train_idx):.4f}  val: {_fmt(metrics)}")

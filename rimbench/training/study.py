@@ -75,7 +75,7 @@ REFERENCE_KEYS = {"sr": "success", "spl": "spl", "soft_spl": "soft_spl"}
 
 STUDY_KEYS = ("name", "description", "benchmark", "out", "cross", "demos", "recipe", "eval",
               "variants")
-DEMOS_KEYS = ("source", "encoder", "seed", "collect")
+DEMOS_KEYS = ("source", "encoder", "seed", "cells", "collect")
 COLLECT_DEFAULTS = {"split": "train", "episodes": 1900, "per_house": 10, "expert": "explore",
                     "perturb": 0.2, "face_goal": True, "inside_steps": 0, "seed": 0,
                     "encoder": "small-cnn"}
@@ -253,7 +253,9 @@ def _demos(check: _Checker, table, benchmark: str) -> tuple[dict, str | None]:
             pending, robot = True, _benchmark(check, benchmark, "benchmark").robot
     return {"source": source, "collect_source": pending, "collect": collect,
             "encoder": check.value(table, "encoder", "demos", (str,), encoder),
-            "seed": check.value(table, "seed", "demos", (int,), 0)}, robot
+            "seed": check.value(table, "seed", "demos", (int,), 0),
+            # goal cells (policies.cells): every variant's demos re-rendered with them
+            "cells": check.value(table, "cells", "demos", (bool,), False)}, robot
 
 
 def _collect(check: _Checker, table) -> dict:
@@ -369,6 +371,8 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
             _check_checkpoint(check, variant, recipe, f"variants[{i}].checkpoint", gates)
         elif gates and not variant.trains(recipe)["model"].get("goal_detector"):
             check.fail(f"variants[{i}].model.goal_detector", f"recipe.inference.{gates[0]} needs it true")
+        if variant.trains(recipe)["model"].get("goal_cells") and not demos["cells"] and not variant.checkpoint:
+            check.fail(f"variants[{i}].model.goal_cells", "needs demos with goal cells: [demos] cells = true")
         variants.append(variant)
     return tuple(variants)
 
@@ -536,10 +540,11 @@ class _StudyRun:
     # -- demos
     def demos(self) -> None:
         sources = {}
+        rendered: dict[str, dict] = {}     # spec -> outputs: variants alike share one folder
         for variant in self._trained():
             if variant.robot not in sources:
                 sources[variant.robot] = self._source(variant)
-            self._variant_demos(variant, sources[variant.robot])
+            self._variant_demos(variant, sources[variant.robot], rendered)
 
     def _source(self, variant: Variant) -> str:
         """The shared demo folder of the variant's robot: the study's source (collected
@@ -565,29 +570,36 @@ class _StudyRun:
         spec = {"benchmark": benchmark, "collect": c, "folder": str(folder)}
         return self._stage(f"demos-source-{variant.robot}", spec, work)["demos"]
 
-    def _variant_demos(self, variant: Variant, source: str) -> None:
+    def _variant_demos(self, variant: Variant, source: str, rendered: dict) -> None:
         """The source re-rendered with the variant's camera (the source itself where its
-        camera and encoder are the variant's already)."""
+        camera and encoder are the variant's already, an earlier variant's folder where
+        that one was rendered alike)."""
         demos = self.study.demos
         config = json.loads((Path(source) / MANIFEST).read_text())["config"]
         # (a folder from before cameras were recorded: its benchmark's camera of that time)
         source_camera = recorded_camera(config.get("camera"), config.get("benchmark"))
         folder = self.out / "demos" / variant.name
         spec = {"source": source, "camera": variant.spec.to_dict(), "encoder": demos["encoder"],
-                "seed": demos["seed"]}
+                "seed": demos["seed"], **({"cells": True} if demos["cells"] else {})}
         same = (source_camera is not None and not source_camera.differences(variant.spec)
-                and config.get("encoder") == demos["encoder"])
+                and config.get("encoder") == demos["encoder"]
+                and bool(config.get("cell_head_fingerprint")) >= demos["cells"])
+
+        key = json.dumps(spec, sort_keys=True)
 
         def work():
             if same:
                 return {"demos": source, "rerendered": False}
+            if key in rendered:
+                return dict(rendered[key])
             made = refeature_demos(source, folder, encoder=demos["encoder"], workers=self.workers,
                                    seed=demos["seed"], camera=variant.camera, progress=self.progress,
+                                   cells="" if demos["cells"] else None,
                                    command=f"rimbench study {self.study.path}")
             _check_camera(folder, CameraSpec.from_dict(made.config.camera), variant)
             return {"demos": str(folder), "rerendered": True}
 
-        self._stage(f"demos-{variant.name}", spec, work)
+        rendered.setdefault(key, self._stage(f"demos-{variant.name}", spec, work))
 
     # -- train
     def _trained(self) -> list[Variant]:

@@ -128,6 +128,8 @@ class Sequence:
     area: np.ndarray
     scene_id: str
     visits: np.ndarray | None = None    # (T, 25) egocentric visit grids, for a visit_map model
+    cells: np.ndarray | None = None     # (T, C, G) uint8 goal cells, for a goal_cells model
+    cell_depth: np.ndarray | None = None  # (T, G) uint8
 
     def __len__(self) -> int:
         return len(self.action)
@@ -139,12 +141,16 @@ PREV_ACTION_SOURCES = ("executed", "intended")
 
 def training_sequences(demos, coefficient: float, num_actions: int, with_map: bool,
                        blind: str = "keep", prev_action: str = "executed",
-                       visits: bool = False) -> list[Sequence]:
+                       visits: bool = False, cells: str | None = None) -> list[Sequence]:
+    """The demos' trained episodes as Sequences; `cells` ("learned" or "ground-truth") adds
+    the goal cells of that source (the demos must hold them)."""
 
     if blind not in BLIND_MODES:
         raise RimbenchError(f"blind={blind!r}: expected one of {', '.join(BLIND_MODES)}")
     if prev_action not in PREV_ACTION_SOURCES:
         raise RimbenchError(f"prev_action={prev_action!r}: expected one of {', '.join(PREV_ACTION_SOURCES)}")
+    if cells is not None:
+        demos.require_cells()
     out = []
     for ep in demos.episodes:
         if not ep.trained:
@@ -174,7 +180,9 @@ def training_sequences(demos, coefficient: float, num_actions: int, with_map: bo
             map_target=demos.map_target(ep, keep) if with_map else None,
             presence=demos.presence(ep, keep), area=ep.area[keep].astype(np.float32),
             scene_id=ep.meta["scene_id"],
-            visits=visit_features(ep.gps[keep], ep.compass[keep]) if visits else None))
+            visits=visit_features(ep.gps[keep], ep.compass[keep]) if visits else None,
+            cells=None if cells is None else (ep.sem_cells if cells == "ground-truth" else ep.cells)[keep],
+            cell_depth=None if cells is None else ep.cell_depth[keep]))
     return out
 
 
@@ -206,6 +214,9 @@ def make_batch(seqs: list[Sequence], start: int, length: int) -> dict[str, torch
     }
     if seqs[0].visits is not None:
         batch["visits"] = pad(lambda s: s.visits, (seqs[0].visits.shape[1],), np.float32)
+    if seqs[0].cells is not None:   # stored x 255 (rimbench.policies.cells)
+        batch["cells"] = pad(lambda s: s.cells, seqs[0].cells.shape[1:], np.float32) / 255.0
+        batch["cell_depth"] = pad(lambda s: s.cell_depth, seqs[0].cell_depth.shape[1:], np.float32) / 255.0
     if seqs[0].map_target is not None:
         m = seqs[0].map_target.shape[1:]
         batch["map_target"] = pad(lambda s: s.map_target, m, np.float32)
@@ -855,7 +866,8 @@ def _prepare(policy: str, demos, out: Path, tcfg: TrainConfig, model_overrides: 
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "train.json", json.dumps(info, indent=1))
     seqs = training_sequences(demos, coefficient, mcfg.num_actions, with_map=mcfg.aux_map and policy == "rim",
-                              blind=tcfg.blind, prev_action=tcfg.prev_action, visits=mcfg.visit_map)
+                              blind=tcfg.blind, prev_action=tcfg.prev_action, visits=mcfg.visit_map,
+                              cells=mcfg.cell_source if mcfg.goal_cells else None)
     train_seqs, val_seqs = split_houses(seqs, tcfg.val_fraction)
     return info, mcfg, train_seqs, val_seqs
 

@@ -874,3 +874,108 @@ def _always_dies(job):
     import os
 
     os._exit(11)
+
+
+# ----------------------------------------------------------------------------- goal cells
+
+@pytest.fixture(scope="module")
+def cell_demos(demo_dir, tmp_path_factory):
+    """demo_dir refeatured with goal cells, under a tiny encoder whose final map is the grid
+    and a random cell head; -> (folder, encoder file, head file)."""
+    from rimbench.policies.cells import CellDetector, CellHead
+    from tests.policies.test_cells import CELL_ENCODER
+
+    root = tmp_path_factory.mktemp("cells")
+    encoder = SmallCNNEncoder(CELL_ENCODER, seed=2)
+    enc_file, head_file = root / "enc.safetensors", root / "head.safetensors"
+    encoder.save(enc_file)
+    torch.manual_seed(2)
+    CellDetector(encoder, CellHead(32, 21)).save(head_file)
+    refeature_demos(demo_dir, root / "demos", encoder=str(enc_file), cells=str(head_file), progress=False)
+    return root / "demos", str(enc_file), str(head_file)
+
+
+def test_refeatured_goal_cells_agree_with_the_frames_targets(demo_dir, cell_demos):
+    """The ground-truth cells of each step add up to its pixel fractions (equal cells), the
+    predicted ones are the head's, and demos without cells are refused for a cells model."""
+    from rimbench.policies.cells import CELLS
+
+    folder, _, head_file = cell_demos
+    demos = DemoSet(folder)
+    assert demos.config.cell_head == head_file and demos.config.cell_head_fingerprint
+    for ep in demos.episodes:
+        assert ep.sem_cells.shape == ep.cells.shape == (len(ep), 21, CELLS)
+        np.testing.assert_allclose(ep.sem_cells.mean(-1) / 255.0, ep.area.astype(np.float32), atol=2 / 255)
+        assert ep.cell_depth.shape == (len(ep), CELLS) and ep.cell_depth.max() > ep.cell_depth.min()
+        assert ep.cells.std() > 0
+    with pytest.raises(RimbenchError, match="hold no goal cells.*--cells"):
+        train("gru", demo_dir, folder.parent / "nocells", config="tiny", progress=False, epochs=1,
+              model_overrides={"goal_cells": True})
+    with pytest.raises(RimbenchError, match="another benchmark, encoder_fingerprint|another encoder"):
+        DemoSet([folder, demo_dir])
+
+
+@pytest.mark.parametrize("source", ["learned", "ground-truth"])
+def test_a_goal_cells_policy_sees_in_an_episode_the_cells_it_was_trained_on(cell_demos, source, tmp_path):
+    """Replaying a demo, the policy computes each step's cells (from its head, or from the
+    semantic frame) as the demos stored them."""
+    from rimbench.policies import make_policy
+    from rimbench.policies.base import PolicyContext
+    from rimbench.tasks.benchmark import get_benchmark
+    from rimbench.tasks.env import ObjectNavEnv
+    from rimbench.tasks.episodes import generate_episode_set
+
+    folder, _, _ = cell_demos
+    ckpt = train("gru", folder, tmp_path / source, config="tiny", progress=False, epochs=1,
+                 model_overrides={"goal_cells": True, "cell_source": source})
+    demos = DemoSet(folder)
+    shard = demos.manifest["shards"][0]
+    index = next(i for i, e in enumerate(demos.episodes) if not e.collided.any())
+    ep = demos.episodes[index]
+    episodes = generate_episode_set(get_benchmark(BENCH), "val", seeds=[shard["seed"]],
+                                    per_house=shard["requested"], progress=False)
+    env = ObjectNavEnv(BENCH, split="val", episodes=episodes, semantic=source == "ground-truth")
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    policy = make_policy("gru", context, checkpoint=str(ckpt))
+    assert ("semantic" in policy.needs) == (source == "ground-truth")
+    seen = []
+    real_step = policy.model.step
+    policy.model.step = lambda obs_t, state: (seen.append((obs_t["cells"], obs_t["cell_depth"])),
+                                              real_step(obs_t, state))[1]
+    obs, _ = env.reset(options={"episode_index": index})
+    policy.reset(0, int(obs["objectgoal"][0]))
+    for t in range(len(ep)):
+        policy.act({k: v[None] for k, v in obs.items()})
+        policy.executed(0, int(ep.action[t]))
+        obs, *_ = env.step(int(ep.action[t]))
+    env.close()
+    stored = (ep.sem_cells if source == "ground-truth" else ep.cells).astype(np.float32) / 255
+    live = torch.cat([c for c, _ in seen]).numpy()
+    depth = torch.cat([d for _, d in seen]).numpy()
+    assert live.shape == stored.shape
+    if source == "ground-truth":    # the semantic frame has no noise: the same cells
+        np.testing.assert_allclose(live, stored, atol=1e-6)
+    else:                           # the head on re-rendered frames (depth noise redrawn)
+        assert np.median(np.abs(live - stored)) <= 2 / 255
+    assert np.median(np.abs(depth - ep.cell_depth / 255)) <= 2 / 255
+
+
+def test_the_cell_head_learns_where_the_categories_are(tmp_path):
+    """Pretrained on a few frames of one train house, the head scores the cells that show
+    a category above those that do not, and its file records how it was made."""
+    from rimbench.policies.cells import load_cell_detector
+    from rimbench.training.pretrain import collect_frames, pretrain_cell_head
+    from tests.policies.test_cells import CELL_ENCODER
+
+    enc_file = tmp_path / "enc.safetensors"
+    SmallCNNEncoder(CELL_ENCODER, seed=5).save(enc_file)
+    frames = collect_frames(BENCH, seeds=[1000], frames_per_house=24, progress=False)
+    out = pretrain_cell_head(tmp_path / "head.safetensors", data=frames, encoder=str(enc_file),
+                             epochs=60, batch=8, lr=3e-2, progress=False, log=lambda _: None)
+    detector = load_cell_detector(out, str(enc_file))
+    _, _, cells = detector.detect(frames.rgb, frames.depth.astype(np.float32))
+    present = frames.cells >= 0.05 * 255
+    assert present.any() and cells[present].mean() > 2 * cells[~present].mean()
+    record = detector.provenance
+    assert record["frames"] == 24 and record["houses"] == [1000] and len(record["history"]) == 60
+    assert record["history"][-1]["train_loss"] < record["history"][0]["train_loss"]
