@@ -36,7 +36,7 @@ from torch import nn
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes
 from rimbench.policies.checkpoint import load_safetensors, load_state_strict, read_bytes
-from rimbench.policies.encoders import BATCH_SIZE, SmallCNNEncoder, _check_inputs, load_encoder
+from rimbench.policies.encoders import BATCH_SIZE, SmallCNNEncoder, check_frames, load_encoder
 
 GRID = (4, 5)                       # rows x columns of cells
 CELLS = GRID[0] * GRID[1]
@@ -166,7 +166,7 @@ class CellDetector:
     def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Frames -> (rgb features, depth features, cells (N, C, G) predicted fractions),
         float32; the features are the encoder's own."""
-        rgb, depth = _check_inputs(rgb, depth)
+        rgb, depth = check_frames(rgb, depth)
         n, enc = rgb.shape[0], self.encoder
         out = (np.empty((n, enc.rgb_dim), np.float32), np.empty((n, enc.depth_dim), np.float32),
                np.empty((n, self.num_categories, CELLS), np.float32))

@@ -94,7 +94,7 @@ class FrozenEncoder:
         return self
 
     def encode(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rgb, depth = _check_inputs(rgb, depth)
+        rgb, depth = check_frames(rgb, depth)
         n = rgb.shape[0]
         out_rgb = np.empty((n, self.rgb_dim), dtype=np.float32)
         out_depth = np.empty((n, self.depth_dim), dtype=np.float32)
@@ -124,7 +124,8 @@ class FrozenEncoder:
                 f"depth_dim={self.depth_dim}, fingerprint={self.fingerprint!r})")
 
 
-def _check_inputs(rgb, depth) -> tuple[np.ndarray, np.ndarray]:
+def check_frames(rgb, depth) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb, depth) as arrays the encoders take; a one-line RimbenchError otherwise."""
     rgb = np.asarray(rgb)
     depth = np.asarray(depth)
     if rgb.ndim != 4 or rgb.shape[-1] != 3 or rgb.dtype != np.uint8:

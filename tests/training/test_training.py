@@ -166,7 +166,7 @@ def test_refeature_rerenders_the_recorded_steps(demo_dir, encoder_file, tmp_path
     before = shard.stat().st_mtime_ns
     refeature_demos(demo_dir, tmp_path / "other", encoder=str(other_file), progress=False)
     assert shard.stat().st_mtime_ns == before          # resumed: nothing redone
-    with pytest.raises(RimbenchError, match="another source, encoder or camera"):
+    with pytest.raises(RimbenchError, match="another source, encoder, camera or cell head"):
         refeature_demos(demo_dir, tmp_path / "other", encoder=encoder_file, progress=False)
     with pytest.raises(RimbenchError, match="source folder"):
         refeature_demos(demo_dir, demo_dir, encoder=encoder_file, progress=False)
