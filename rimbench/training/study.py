@@ -508,6 +508,19 @@ class _Stages:
              "git_revision": source_revision()}, indent=1) + "\n")
         return outputs
 
+    def alike(self, prefix: str, spec: dict) -> dict | None:
+        """The outputs of a finished stage KEY starting with `prefix` made from `spec`
+        (another variant's, which this one can share), else None."""
+        spec = json.loads(json.dumps(spec))
+        for path in sorted(self.dir.glob(f"{prefix}*.json")):
+            try:
+                record = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(record, dict) and record.get("spec") == spec:
+                return record.get("outputs", {})
+        return None
+
     def need(self, key: str, stage: str) -> dict:
         """The outputs of an earlier stage this one reads; an error naming it when missing."""
         path = self.dir / f"{key}.json"
@@ -540,11 +553,10 @@ class _StudyRun:
     # -- demos
     def demos(self) -> None:
         sources = {}
-        rendered: dict[str, dict] = {}     # spec -> outputs: variants alike share one folder
         for variant in self._trained():
             if variant.robot not in sources:
                 sources[variant.robot] = self._source(variant)
-            self._variant_demos(variant, sources[variant.robot], rendered)
+            self._variant_demos(variant, sources[variant.robot])
 
     def _source(self, variant: Variant) -> str:
         """The shared demo folder of the variant's robot: the study's source (collected
@@ -570,7 +582,7 @@ class _StudyRun:
         spec = {"benchmark": benchmark, "collect": c, "folder": str(folder)}
         return self._stage(f"demos-source-{variant.robot}", spec, work)["demos"]
 
-    def _variant_demos(self, variant: Variant, source: str, rendered: dict) -> None:
+    def _variant_demos(self, variant: Variant, source: str) -> None:
         """The source re-rendered with the variant's camera (the source itself where its
         camera and encoder are the variant's already, an earlier variant's folder where
         that one was rendered alike)."""
@@ -585,13 +597,12 @@ class _StudyRun:
                 and config.get("encoder") == demos["encoder"]
                 and bool(config.get("cell_head_fingerprint")) >= demos["cells"])
 
-        key = json.dumps(spec, sort_keys=True)
-
         def work():
             if same:
                 return {"demos": source, "rerendered": False}
-            if key in rendered:
-                return dict(rendered[key])
+            shared = self.stages.alike("demos-", spec)
+            if shared is not None:      # rendered alike for another variant already
+                return shared
             made = refeature_demos(source, folder, encoder=demos["encoder"], workers=self.workers,
                                    seed=demos["seed"], camera=variant.camera, progress=self.progress,
                                    cells="" if demos["cells"] else None,
@@ -599,7 +610,7 @@ class _StudyRun:
             _check_camera(folder, CameraSpec.from_dict(made.config.camera), variant)
             return {"demos": str(folder), "rerendered": True}
 
-        rendered.setdefault(key, self._stage(f"demos-{variant.name}", spec, work))
+        self._stage(f"demos-{variant.name}", spec, work)
 
     # -- train
     def _trained(self) -> list[Variant]:

@@ -213,6 +213,10 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
         **{"stop_gate = 0.5": "stop_gate = 0.5\nstop_area = 1.5"})
     assert ": recipe.inference.stop_area: needs goal_detector = true" in error(
         **{"goal_detector = true": "goal_detector = false", "stop_gate = 0.5": "stop_area = 0.03"})
+    assert ": variants[0].model.goal_cells: needs demos with goal cells: [demos] cells = true" in error(
+        VARIANTS.replace(low, low + "\nmodel = { goal_cells = true }"))
+    assert ": demos.cells: 'yes' must be true or false" in error(
+        **{'encoder = "': 'cells = "yes"\nencoder = "'})
 
 
 def test_the_shipped_studies_load_with_the_papers_cameras():
@@ -352,3 +356,16 @@ def test_the_shipped_model_studies_are_the_papers_tables():
     assert {v.name: v.checkpoint for v in main.variants if v.checkpoint} == \
         {f"{p}-seed0": f"baselines/checkpoints/objectnav-habitat/{p}-cpu-small.safetensors"
          for p in ("rim", "episodic", "gru")}
+
+
+def test_variants_rendered_alike_share_one_demo_folder(tmp_path):
+    """A variant whose re-render settings equal another's finished one takes its folder
+    (goal-cells variants differ in the model only), also from another process."""
+    from rimbench.training.study import _Stages
+
+    stages = _Stages(tmp_path)
+    spec = {"source": "demos/x", "camera": {"width": 160}, "encoder": "small-cnn", "seed": 0, "cells": True}
+    stages.finish("demos-a", spec, {"demos": "out/demos/a", "rerendered": True})
+    assert stages.alike("demos-", dict(spec)) == {"demos": "out/demos/a", "rerendered": True}
+    assert stages.alike("demos-", {**spec, "cells": False}) is None
+    assert stages.alike("train-", spec) is None
