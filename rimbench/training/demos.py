@@ -561,6 +561,8 @@ def _refeature_house(job: _RefeatureJob) -> int:
     rgb_out = np.zeros((n, encoder.rgb_dim), np.float16)
     depth_out = np.zeros((n, encoder.depth_dim), np.float16)
     C = len(bench.categories)
+    for key in CELL_COLUMNS:
+        data.pop(key, None)
     if cells is not None:
         data.update(sem_cells=np.zeros((n, C, CELLS), np.uint8), cells=np.zeros((n, C, CELLS), np.uint8),
                     cell_depth=np.zeros((n, CELLS), np.uint8))
@@ -631,6 +633,8 @@ def refeature_demos(source, out, encoder: str = "small-cnn", workers: int = 1, s
     new_camera = bench.camera(base=source_camera, **(camera or {}))
     World(new_camera, embodiment=bench.embodiment)   # an unreachable camera fails before any work
     config.update(encoder=encoder, encoder_fingerprint=enc.fingerprint, camera=new_camera.to_dict())
+    # the source's own cells (if any) are of its frames and head: dropped unless made anew
+    config.update(cell_head="", cell_head_fingerprint="")
     if cells is not None:
         head = load_cell_detector(cells, encoder)
         config.update(cell_head=str(cells), cell_head_fingerprint=head.fingerprint)

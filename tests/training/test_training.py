@@ -913,6 +913,9 @@ def test_refeatured_goal_cells_agree_with_the_frames_targets(demo_dir, cell_demo
               model_overrides={"goal_cells": True})
     with pytest.raises(RimbenchError, match="another benchmark, encoder_fingerprint|another encoder"):
         DemoSet([folder, demo_dir])
+    # re-rendered again without --cells, the old cells are not carried over
+    again = refeature_demos(folder, folder.parent / "again", encoder=cell_demos[1], progress=False)
+    assert not again.config.cell_head_fingerprint and all(ep.cells is None for ep in again.episodes)
 
 
 @pytest.mark.parametrize("source", ["learned", "ground-truth"])
