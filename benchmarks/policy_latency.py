@@ -1,6 +1,7 @@
 """Per-step inference latency of rim, gru and episodic, and their peak memory.
 
     python benchmarks/policy_latency.py [--configs cpu-small paper] [--steps 500] [--threads 2]
+                                        [--goal-cells]
 
 Each (model, config) runs in a fresh subprocess: one episode of `--steps` inference steps at
 batch 1 on random features (weights random: latency does not depend on them), timing every
@@ -8,7 +9,9 @@ model step; printed are the median ms over the 11 steps around steps 1, 100, 250
 the process's peak resident memory above what the same process held before building the
 model (CPU) or torch's peak allocated memory (CUDA). The GRU is the constant-cost baseline
 measured in the same run; RIM's cost should stay flat while the episodic transformer, which
-re-encodes its whole history every step, grows with t.
+re-encodes its whole history every step, grows with t. `--goal-cells` adds, beside each
+row, the same model with the goal cells in its token (rimbench.policies.cells: one more
+Linear on 40 numbers a step).
 """
 
 from __future__ import annotations
@@ -28,7 +31,9 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def measure(kind: str, config: str, steps: int, threads: int, device: str) -> dict:
+def measure(kind: str, config: str, steps: int, threads: int, device: str, cells: bool = False) -> dict:
+    import dataclasses
+
     import torch
 
     torch.set_num_threads(threads)
@@ -36,7 +41,9 @@ def measure(kind: str, config: str, steps: int, threads: int, device: str) -> di
     from rimbench.policies.config import get_config
     from rimbench.policies.registry import make_model
 
-    cfg = get_config(config, max_steps=max(steps, 500))
+    from rimbench.policies.cells import CELLS
+
+    cfg = dataclasses.replace(get_config(config, max_steps=max(steps, 500)), goal_cells=cells)
     before = _rss_mb()
     model = make_model(kind, cfg).to(device).eval()
     state = model.initial_state(1)
@@ -53,6 +60,9 @@ def measure(kind: str, config: str, steps: int, threads: int, device: str) -> di
                    "prev_action": torch.tensor([t % cfg.num_actions], device=device),
                    "step": torch.tensor([t], device=device),
                    "objectgoal": torch.tensor([3], device=device)}
+            if cells:
+                obs["cells"] = torch.rand(1, cfg.num_categories, CELLS, generator=gen).to(device)
+                obs["cell_depth"] = torch.rand(1, CELLS, generator=gen).to(device)
             if device == "cuda":
                 torch.cuda.synchronize()
             t0 = time.perf_counter()
@@ -66,7 +76,7 @@ def measure(kind: str, config: str, steps: int, threads: int, device: str) -> di
             at[str(p)] = statistics.median(window)
     peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda"
             else max(0.0, _rss_mb() - before))
-    return {"kind": kind, "config": config, "params_m": count_parameters(model) / 1e6,
+    return {"kind": kind + (" + goal cells" if cells else ""), "config": config, "params_m": count_parameters(model) / 1e6,
             "ms_at": at, "mean_ms": statistics.fmean(times), "peak_mb": peak, "device": device,
             "threads": threads}
 
@@ -78,21 +88,24 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=500)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--goal-cells", action="store_true", help="also each model with goal cells")
     parser.add_argument("--one", nargs=2, metavar=("KIND", "CONFIG"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:   # the subprocess
         import rimbench  # noqa: F401
-        print(json.dumps(measure(args.one[0], args.one[1], args.steps, args.threads, args.device)))
+        print(json.dumps(measure(args.one[0], args.one[1], args.steps, args.threads, args.device,
+                                 args.goal_cells)))
         return
     rows = []
     for config in args.configs:
         for kind in args.kinds:
-            out = subprocess.run([sys.executable, __file__, "--one", kind, config, "--steps", str(args.steps),
-                                  "--threads", str(args.threads), "--device", args.device],
-                                 capture_output=True, text=True)
-            if out.returncode:
-                sys.exit(f"{kind} {config} failed:\n{out.stderr[-2000:]}")
-            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            for cells in ((False, True) if args.goal_cells else (False,)):
+                out = subprocess.run([sys.executable, __file__, "--one", kind, config, "--steps", str(args.steps),
+                                      "--threads", str(args.threads), "--device", args.device]
+                                     + (["--goal-cells"] if cells else []), capture_output=True, text=True)
+                if out.returncode:
+                    sys.exit(f"{kind} {config} failed:\n{out.stderr[-2000:]}")
+                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     import platform
 
     print(f"per-step model latency, batch 1, {args.device}, {args.threads} threads, {platform.processor() or platform.machine()}")
