@@ -144,8 +144,8 @@ class CellDetector:
         self.provenance, self.source = dict(provenance or {}), source
         channels = encoder.rgb_dim + encoder.depth_dim
         if head.in_channels != channels:
-            raise RimbenchError(f"cell head {source or ''}: reads {head.in_channels} channels, "
-                                f"encoder {encoder.fingerprint} gives {channels}".replace("  ", " "))
+            raise RimbenchError(f"cell head {source or '(unsaved)'}: reads {head.in_channels} "
+                                f"channels, encoder {encoder.fingerprint} gives {channels}")
         h, w = encoder.input_size
         with torch.no_grad():
             *_, maps = encoder_maps(encoder, torch.zeros(1, h, w, 3, dtype=torch.uint8),
