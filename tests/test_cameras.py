@@ -192,7 +192,7 @@ def test_demos_record_their_camera_and_refeature_rerenders_under_another(demo_di
     # another camera into the same folder is refused
     again = CliRunner().invoke(main, ["demos", "refeature", str(demo_dir), "--encoder",
                                       encoder_file, "--tilt", "-10", "--out", str(out)])
-    assert again.exit_code == 2 and "another source, encoder or camera" in again.output
+    assert again.exit_code == 2 and "another source, encoder, camera or cell head" in again.output
 
 
 @pytest.mark.parametrize("command", ["collect", "refeature"])
