@@ -421,6 +421,22 @@ def compare_command(run_a, run_b, boot):
     click.echo(compare(run_a.split(","), run_b.split(","), n_boot=boot))
 
 
+def cell_options(command):
+    """--cells / --cell-head: goal cells in the demo shards (rimbench.policies.cells)."""
+    command = click.option("--cell-head", default=None, type=click.Path(dir_okay=False),
+                           help="with --cells: this cell head file (default: the shipped one)")(command)
+    return click.option("--cells", is_flag=True,
+                        help="add the goal cells (where each category is in the frame, per-cell "
+                             "depth) for --goal-cells models")(command)
+
+
+def cell_head_spec(cells: bool, cell_head: str | None) -> str | None:
+    """The demo functions' `cells` argument: None (no cells) or a head file ("" the shipped one)."""
+    if cell_head and not cells:
+        raise RimbenchError("--cell-head needs --cells")
+    return (cell_head or "") if cells else None
+
+
 @main.group()
 def demos():
     """Expert demonstrations for behaviour cloning."""
@@ -461,11 +477,12 @@ def demos():
                    "its own --out; train on the parts together with `train --demos A,B,...`")
 @click.option("--out", type=click.Path(file_okay=False), default=None,
               help="demo folder (default demos/BENCHMARK-SPLIT-EXPERT)")
+@cell_options
 @camera_options
 @user_errors
 def demos_collect(benchmark_name, split, episodes, expert, workers, backend, address, per_house,
                   encoder, seed, perturb, face_goal, inside_steps, learner, expert_share,
-                  skip_houses, shard, out, camera):
+                  skip_houses, shard, out, cells, cell_head, camera):
     """Collect expert demonstrations (resumable: re-run the same command to continue).
 
     The camera is the benchmark's unless camera options say otherwise; it is recorded in
@@ -482,6 +499,7 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, backend, add
                              seed=seed, perturb=perturb, face_goal=face_goal,
                              inside_steps=inside_steps, learner=learner, expert_share=expert_share,
                              skip_houses=skip_houses, camera=camera or None, shard=shard,
+                             cells=cell_head_spec(cells, cell_head),
                              command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 
@@ -493,11 +511,7 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, backend, add
 @click.option("--workers", type=int, default=1, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the redrawn depth noise")
 @click.option("--out", type=click.Path(file_okay=False), required=True, help="new demo folder")
-@click.option("--cells", is_flag=True,
-              help="add the goal cells (where each category is in the frame, per-cell depth) "
-                   "for --goal-cells models")
-@click.option("--cell-head", default=None, type=click.Path(dir_okay=False),
-              help="with --cells: this cell head file (default: the shipped one)")
+@cell_options
 @camera_options
 @user_errors
 def demos_refeature(source, encoder, workers, seed, out, cells, cell_head, camera):
@@ -508,12 +522,9 @@ def demos_refeature(source, encoder, workers, seed, out, cells, cell_head, camer
     image size); each step's tilt keeps its offset from the camera's own tilt."""
     from rimbench.training.demos import demo_summary, refeature_demos
 
-    if cell_head and not cells:
-        raise RimbenchError("--cell-head needs --cells")
     with camera_option_errors(camera):
         demo_set = refeature_demos(source, out, encoder=encoder, workers=workers, seed=seed,
-                                   camera=camera or None,
-                                   cells=(cell_head or "") if cells else None,
+                                   camera=camera or None, cells=cell_head_spec(cells, cell_head),
                                    command="rimbench " + shlex.join(sys.argv[1:]))
     click.echo(f"{out}: {demo_summary(demo_set)}")
 

@@ -18,7 +18,8 @@ A shard (`house_<seed>.npz`) holds every step of its episodes, concatenated, wit
     map: the egocentric 2 x 48 x 48 obstacle / explored target after integrating o_t
          (np.packbits, 576 bytes),
     presence: per-category presence bits (np.packbits), area: pixel fractions (float16),
-    with a cell head (`demos refeature --cells`, rimbench.policies.cells), x 255 as uint8:
+    with a cell head (`demos collect --cells` or `demos refeature --cells`,
+    rimbench.policies.cells), x 255 as uint8:
     sem_cells (C, G) ground-truth and cells (C, G) predicted per-cell fractions, cell_depth (G),
 
 and `episodes_json` the per-episode record (id, scene, goal, success, spl, geodesic, steps).
@@ -56,7 +57,8 @@ from tqdm import tqdm
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable, file_sha256
 from rimbench.policies.base import NEEDS, PolicyContext, make_policy
-from rimbench.policies.cells import CELLS, depth_cells, load_cell_detector, semantic_cells, to_uint8
+from rimbench.policies.cells import (CELLS, depth_cells, load_cell_detector, semantic_cells,
+                                     shipped_cell_head, to_uint8)
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
@@ -138,14 +140,17 @@ class _StepRecorder:
     """run_expert_episode's on_step: keeps each step's frames and builds its targets, the
     egocentric map from FBE's depth mapping of the episode so far and the semantic ones."""
 
-    def __init__(self, mapper: FBEPolicy, config: DemoConfig, num_categories: int):
+    def __init__(self, mapper: FBEPolicy, config: DemoConfig, num_categories: int,
+                 far: float | None = None):
         self.mapper, self.config, self.num_categories = mapper, config, num_categories
+        self.far = far   # the depth range's far end, with goal cells (None: none recorded)
         self.start()
 
     def start(self) -> None:
         """A new episode."""
         self.rgbs, self.depths = [], []
         self.steps: list[tuple] = []     # (gps, compass, tilt, map, presence, area)
+        self.cells: list[tuple] = []     # (sem_cells, cell_depth), with goal cells
 
     def record(self, obs, obs_info, action, info) -> None:
         mapper, cfg = self.mapper, self.config
@@ -162,6 +167,9 @@ class _StepRecorder:
         self.rgbs.append(obs["rgb"])
         self.depths.append(obs["depth"])
         self.steps.append((gps.astype(np.float32), theta, slot.tilt_deg, ego, presence, area))
+        if self.far is not None:   # as refeature_demos stores them
+            self.cells.append((to_uint8(semantic_cells(obs["semantic"], self.num_categories)),
+                               to_uint8(depth_cells(obs["depth"], self.far))))
 
 
 CELL_COLUMNS = ("sem_cells", "cells", "cell_depth")   # with a cell head
@@ -172,15 +180,22 @@ SHARD_COLUMNS = ("action", "label", "gps", "compass", "tilt", "collided", "posit
 class _ShardColumns:
     """A house's steps, episode after episode, as the shard's columns (module docstring)."""
 
-    def __init__(self):
-        self.columns: dict[str, list] = {k: [] for k in SHARD_COLUMNS}
+    def __init__(self, cells: bool = False):
+        self.columns: dict[str, list] = {k: [] for k in SHARD_COLUMNS + CELL_COLUMNS * cells}
         self.offsets = [0]
 
     def add(self, demo: dict, recorder: _StepRecorder, encoder) -> None:
-        """One episode: run_expert_episode's lists, the recorded steps, their features."""
+        """One episode: run_expert_episode's lists, the recorded steps, their features.
+        `encoder` is a CellDetector where the shard holds goal cells."""
         columns = self.columns
-        rgb_feat, depth_feat = encoder.encode(np.stack(recorder.rgbs),
-                                              np.stack(recorder.depths).astype(np.float32))
+        frames = (np.stack(recorder.rgbs), np.stack(recorder.depths).astype(np.float32))
+        if "cells" in columns:
+            rgb_feat, depth_feat, predicted = encoder.detect(*frames)
+            columns["cells"].append(to_uint8(predicted))
+            columns["sem_cells"] += [c for c, _ in recorder.cells]
+            columns["cell_depth"] += [d for _, d in recorder.cells]
+        else:
+            rgb_feat, depth_feat = encoder.encode(*frames)
         columns["action"] += demo["actions"]
         columns["label"] += demo["labels"]
         columns["collided"] += demo["collided"]
@@ -220,7 +235,15 @@ class _ShardColumns:
             "area": np.asarray(columns["area"], np.float16).reshape(-1, num_categories),
             "offsets": np.asarray(self.offsets, np.int64),
             "episodes_json": np.frombuffer(json.dumps(records).encode(), np.uint8),
+            **(self._cell_arrays(num_categories) if "cells" in columns else {}),
         }
+
+    def _cell_arrays(self, num_categories: int) -> dict:
+        columns, shape = self.columns, (0, num_categories, CELLS)
+        return {"sem_cells": np.stack(columns["sem_cells"]) if columns["sem_cells"] else np.zeros(shape, np.uint8),
+                "cells": np.concatenate(columns["cells"]) if columns["cells"] else np.zeros(shape, np.uint8),
+                "cell_depth": (np.stack(columns["cell_depth"]) if columns["cell_depth"]
+                               else np.zeros((0, CELLS), np.uint8))}
 
 
 def _episode_record(demo: dict, categories, driven: bool) -> dict:
@@ -258,7 +281,9 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
     torch.set_num_threads(1)   # workers run side by side
     cfg = job.config
     bench = get_benchmark(cfg.benchmark)
-    encoder = load_encoder(cfg.encoder)
+    cells = bool(cfg.cell_head_fingerprint)
+    encoder = (_cell_detector(cfg.cell_head, cfg.encoder, cfg.cell_head_fingerprint) if cells
+               else load_encoder(cfg.encoder))
     episode_set = generate_episode_set(bench, cfg.split, seeds=[job.seed], per_house=job.count,
                                        progress=False)
     camera = _config_camera(cfg)
@@ -267,11 +292,12 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
     env = ObjectNavEnv(bench, split=cfg.split, camera=camera, episodes=episode_set, semantic=True,
                        expert=True, lidar=driver is not None and "lidar" in driver.policy.needs)
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
-    recorder = _StepRecorder(FBEPolicy(context), cfg, len(bench.categories))
+    recorder = _StepRecorder(FBEPolicy(context), cfg, len(bench.categories),
+                             far=camera.depth_range[1] if cells else None)
     expert = make_expert(cfg.expert, seed=cfg.seed * 100003 + job.seed, face_goal=cfg.face_goal,
                          inside_steps=cfg.inside_steps)
     rng = np.random.default_rng([cfg.seed, job.seed, 0xDA27])
-    shard, records = _ShardColumns(), []
+    shard, records = _ShardColumns(cells), []
     for index in range(len(episode_set.episodes)):
         recorder.start()
         if driver is not None:
@@ -288,6 +314,16 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
             "steps": int(shard.offsets[-1]), "success": sum(r["success"] for r in records),
             "shard": Path(job.shard).name,
             "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}, data
+
+
+def _cell_detector(head: str, encoder: str, fingerprint: str):
+    """The collection's cell detector; refuses a head file changed since the collection began
+    (its shards would mix two heads' cells)."""
+    detector = load_cell_detector(head, encoder)
+    if detector.fingerprint != fingerprint:
+        raise RimbenchError(f"cell head file {head or shipped_cell_head()}: fingerprint "
+                            f"{detector.fingerprint}, but the collection began with {fingerprint}")
+    return detector
 
 
 class _Learner:
@@ -401,7 +437,8 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                   face_goal: bool = True, inside_steps: int = 0, command: str | None = None,
                   progress: bool = True, learner: str | None = None, expert_share: float = 0.0,
                   skip_houses: int = 0, camera: dict | None = None, backend: str = "local",
-                  address: str | None = None, shard: str | None = None) -> "DemoSet":
+                  address: str | None = None, shard: str | None = None,
+                  cells: str | None = None) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`.
 
     `camera`: Benchmark.camera's keywords (preset=NAME and CameraSpec fields) for another
@@ -418,7 +455,11 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
 
     `shard` "I/N" (a Slurm array's task): only the I-th of N contiguous parts of the houses the
     whole collection would use, each house's demos the same as in one folder; train on the
-    parts together (`train --demos A,B,...`)."""
+    parts together (`train --demos A,B,...`).
+
+    `cells` (a cell head file, "" the shipped one): the shards hold goal cells too, as
+    `refeature_demos(..., cells=...)` writes them (for `--goal-cells` models and their DAgger
+    rounds)."""
     shard_part = parse_shard(shard)   # a bad value fails before any work
     if backend not in ("local", "ray"):
         raise RimbenchError(f"demos: backend {backend!r}: expected local or ray")
@@ -434,6 +475,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     spec = bench.camera(**(camera or {}))
     World(spec, embodiment=bench.embodiment)   # an unreachable height or tilt fails before any work
     make_expert(expert, inside_steps=inside_steps)        # a bad name or option fails before any work
+    head = None if cells is None else load_cell_detector(cells, encoder)   # a missing head file too
     check_writable(out, what="demo folder")
     seeds = list(split_seeds(split))[skip_houses:]
     houses = math.ceil(episodes / per_house)
@@ -447,7 +489,9 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                         learner_sha256=learner_sha256,
                         expert_share=float(expert_share) if learner else 1.0,
                         skip_houses=int(skip_houses), camera=spec.to_dict(),
-                        shard=f"{shard_part[0]}/{shard_part[1]}" if shard_part else "")
+                        shard=f"{shard_part[0]}/{shard_part[1]}" if shard_part else "",
+                        **({} if head is None else {"cell_head": str(cells),
+                                                    "cell_head_fingerprint": head.fingerprint}))
     out = Path(out)
     previous = _read_manifest(out)
     done = _done_shards(out, previous, config)

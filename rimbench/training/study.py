@@ -663,7 +663,8 @@ class _StudyRun:
         folder = self.out / "demos" / f"{variant.name}-dagger-{round_}"
         skip = d["skip_houses"] + (round_ - 1) * math.ceil(d["episodes"] / d["per_house"])
         spec = {"learner_sha256": file_sha256(learner), "dagger": d, "skip_houses": skip,
-                "camera": variant.spec.to_dict(), "encoder": self.study.demos["encoder"]}
+                "camera": variant.spec.to_dict(), "encoder": self.study.demos["encoder"],
+                **({"cells": True} if self.study.demos["cells"] else {})}
 
         def work():
             collect_demos(folder, benchmark=variant.benchmark, split=d["split"],
@@ -671,6 +672,7 @@ class _StudyRun:
                           per_house=d["per_house"], encoder=self.study.demos["encoder"],
                           learner=learner, expert_share=d["expert_share"], skip_houses=skip,
                           camera=variant.camera, progress=self.progress,
+                          cells="" if self.study.demos["cells"] else None,   # as the first demos
                           command=f"rimbench study {self.study.path}")
             return {"demos": str(folder)}
 

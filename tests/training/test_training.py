@@ -918,6 +918,39 @@ def test_refeatured_goal_cells_agree_with_the_frames_targets(demo_dir, cell_demo
     assert not again.config.cell_head_fingerprint and all(ep.cells is None for ep in again.episodes)
 
 
+@pytest.mark.slow
+def test_collected_goal_cells_are_the_refeatured_ones_and_dagger_rounds_keep_them(demo_dir, cell_demos,
+                                                                               tmp_path):
+    """`collect_demos(cells=...)` stores the cells `refeature_demos` would (the same expert on
+    the same episodes); a goal-cells learner's DAgger round holds them too, so it trains
+    together with the first demos; a changed head file is refused on resume."""
+    from rimbench.policies.cells import CellDetector, CellHead
+
+    folder, enc_file, head_file = cell_demos
+    out = tmp_path / "collected"
+    collected = collect_demos(out, benchmark=BENCH, split="val", episodes=3, per_house=3,
+                              expert="shortest", encoder=enc_file, cells=head_file, progress=False)
+    refeatured = DemoSet(folder)
+    assert collected.config.cell_head_fingerprint == refeatured.config.cell_head_fingerprint
+    for a, b in zip(collected.episodes, refeatured.episodes, strict=True):
+        assert np.array_equal(a.action, b.action)
+        assert np.array_equal(a.sem_cells, b.sem_cells)      # the semantic frame has no noise
+        assert np.abs(a.cell_depth.astype(int) - b.cell_depth).max() <= 1
+        assert np.abs(a.cells.astype(int) - b.cells).max() <= 1   # the head, batched otherwise
+    learner = train("gru", folder, tmp_path / "learner", config="tiny", progress=False, epochs=1,
+                    model_overrides={"goal_cells": True})
+    rounds = collect_demos(tmp_path / "dagger", benchmark=BENCH, split="val", episodes=1,
+                           per_house=1, expert="explore", encoder=enc_file, cells=head_file,
+                           learner=str(learner), skip_houses=1, progress=False)
+    assert all(ep.meta["driven"] and ep.cells.shape[0] == len(ep) for ep in rounds.episodes)
+    DemoSet([folder, tmp_path / "dagger"]).require_cells()    # one training set
+    torch.manual_seed(3)
+    CellDetector(SmallCNNEncoder.load(enc_file), CellHead(32, 21)).save(tmp_path / "head.safetensors")
+    with pytest.raises(RimbenchError, match="another cell_head"):
+        collect_demos(out, benchmark=BENCH, split="val", episodes=3, per_house=3, expert="shortest",
+                      encoder=enc_file, cells=str(tmp_path / "head.safetensors"), progress=False)
+
+
 @pytest.mark.parametrize("source", ["learned", "ground-truth"])
 def test_a_goal_cells_policy_sees_in_an_episode_the_cells_it_was_trained_on(cell_demos, source, tmp_path):
     """Replaying a demo, the policy computes each step's cells (from its head, or from the
