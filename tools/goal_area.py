@@ -3,7 +3,7 @@
 from far away: the evidence behind `run --stop-area` (docs/finding-objects.md).
 
     python tools/goal_area.py demos/habitat-inside2 \
-        --checkpoint baselines/checkpoints/objectnav-habitat/gru-cpu-small.safetensors
+        --checkpoint studies/checkpoints/habitat-e18/gru-e18-cpu-small.safetensors
 
 For each demo, the goal category's pixel fraction (the stored ground-truth area) at the
 expert's stop, and at the steps where the goal is in view more than FAR metres (straight

@@ -608,6 +608,8 @@ DETECTOR_MODELS = [(benchmark, kind) for benchmark in ("objectnav-habitat", "obj
 # the rules each was chosen with (docs/finding-objects.md): objectnav-habitat's GRU and RIM
 # also stop only while the goal fills 3% of the frame
 AREA_RULE = {("objectnav-habitat", "gru"): 0.03, ("objectnav-habitat", "rim"): 0.03}
+# those that read the learned goal cells too (docs/finding-objects.md, "Goal cells")
+GOAL_CELLS = {("objectnav-habitat", "gru")}
 
 
 @pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)
@@ -620,6 +622,9 @@ def test_the_shipped_detector_models_run_with_the_rules_they_were_chosen_with(be
     policy = make_policy(kind, context)        # the benchmark's default checkpoint
     assert policy.checkpoint.endswith(f"{benchmark}/{kind}-cpu-small.safetensors")
     assert policy.model.config.goal_detector and policy.model.encoder.detector is not None
+    cells = (benchmark, kind) in GOAL_CELLS   # from the shipped cell head, not the semantic frame
+    assert policy.model.config.goal_cells == cells and (policy.cell_detector is not None) == cells
+    assert "semantic" not in policy.needs
     area = AREA_RULE.get((benchmark, kind))
     assert policy.sample and policy.stop_gate == 0.5 and policy.stop_area == (area or 0.0)
     assert policy.identity()["inference"] == {"sample": True, "stop_gate": 0.5,

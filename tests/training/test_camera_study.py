@@ -19,6 +19,7 @@ from click.testing import CliRunner
 from safetensors import safe_open
 
 from rimbench.cli import main
+from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.errors import RimbenchError
 from rimbench.io import file_sha256
 from rimbench.tasks.results import read_episode_results
@@ -352,10 +353,15 @@ def test_the_shipped_model_studies_are_the_papers_tables():
     assert main.recipe == tables.recipe and main.demos == tables.demos
     assert main.recipe["inference"] == {"sample": True, "stop_gate": 0.5, "stop_area": 0.03,
                                         "stop_threshold": 0.0}
-    # its seed-0 rows are the shipped defaults, evaluated as they are
+    # its seed-0 rows are the detector recipe's defaults, evaluated as they are (the GRU's
+    # moved when the default GRU took goal cells)
     assert {v.name: v.checkpoint for v in main.variants if v.checkpoint} == \
-        {f"{p}-seed0": f"baselines/checkpoints/objectnav-habitat/{p}-cpu-small.safetensors"
-         for p in ("rim", "episodic", "gru")}
+        {**{f"{p}-seed0": f"baselines/checkpoints/objectnav-habitat/{p}-cpu-small.safetensors"
+            for p in ("rim", "episodic")},
+         "gru-seed0": "studies/checkpoints/habitat-e18/gru-e18-cpu-small.safetensors"}
+    for v in main.variants:
+        if v.checkpoint:
+            assert not read_checkpoint_meta(v.checkpoint)["config"].get("goal_cells")
 
 
 def test_variants_rendered_alike_share_one_demo_folder(tmp_path):
