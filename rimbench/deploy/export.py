@@ -19,6 +19,10 @@ policy does around the outputs (those rules, the collision mask after a blocked 
 lidar guard) is the robot's, in a few lines of numpy: docs/robot-interface.md has the reference implementation, which the
 tests run against rimbench's own policy.
 
+A goal-cells model's archive also holds its cell head and computes the cells from the same
+two inputs (rimbench.policies.cells); a visit-map model's needs a pose history the inputs
+do not carry, and is refused.
+
 The traced graph is fixed to the benchmark camera's H x W and batch 1. The episodic model's
 memory grows by one token a step, which a trace cannot follow: it is not exported. ONNX would
 need onnxruntime, which rimbench does not depend on.
@@ -38,6 +42,7 @@ from rimbench.deploy.contract import Contract
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes
 from rimbench.policies.base import PolicyContext, make_policy
+from rimbench.policies.cells import depth_cells_torch, encoder_maps, quantized
 from rimbench.tasks.benchmark import get_benchmark
 
 FORMATS = ("torchscript",)
@@ -47,19 +52,29 @@ EXPORT_VERSION = "rimbench-export-4"   # 2: goal, inference rules; 3: sample_sto
 
 
 class PolicyStep(nn.Module):
-    """Encoder + one model step with explicit memory (what the archive traces)."""
+    """Encoder + one model step with explicit memory (what the archive traces); for a
+    goal-cells model the cell head on the encoder's maps and the per-cell depth of the frame
+    too, quantised as the policy reads them (rimbench.policies.cells)."""
 
-    def __init__(self, encoder, model, initial_memory: torch.Tensor):
+    def __init__(self, encoder, model, initial_memory: torch.Tensor, cell_head: nn.Module | None = None,
+                 far: float = 0.0):
         super().__init__()
         self.encoder_modules = nn.ModuleList(encoder.modules())   # registered: traced as weights
         self._encoder = encoder
         self.model = model
+        self.cell_head, self.far = cell_head, float(far)
         self.register_buffer("initial_memory", initial_memory.clone())
 
     def forward(self, rgb, depth, gps, compass, objectgoal, prev_action, step, memory):
-        rgb_f, depth_f = self._encoder._encode_batch(rgb, depth[..., 0])
+        if self.cell_head is None:
+            rgb_f, depth_f = self._encoder._encode_batch(rgb, depth[..., 0])
+        else:
+            rgb_f, depth_f, maps = encoder_maps(self._encoder, rgb, depth[..., 0])
         obs = {"rgb": rgb_f.float(), "depth": depth_f.float(), "gps": gps, "compass": compass,
                "objectgoal": objectgoal, "prev_action": prev_action, "step": step}
+        if self.cell_head is not None:
+            obs["cells"] = quantized(torch.sigmoid(self.cell_head(maps)))
+            obs["cell_depth"] = quantized(depth_cells_torch(depth[..., 0], self.far))
         logits, memory = self.model.step(obs, memory)
         if self.model.encoder.detector is None:
             return logits, memory, torch.ones(1), torch.ones(1)
@@ -92,15 +107,17 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     if policy.ground_truth_goal or policy.ground_truth_cells:
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")
-    if policy.model.config.visit_map or policy.model.config.goal_cells:
-        raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map or goal cells, which "
-                            f"the archive's inputs do not carry yet: serve it with `rimbench serve` instead")
+    if policy.model.config.visit_map:
+        raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map, which the "
+                            f"archive's inputs do not carry yet: serve it with `rimbench serve` instead")
     lidar = bench.embodiment.lidar
     contract = Contract.from_context(context, policy_name, policy.needs,
                                      lidar.max_range if lidar else None)
     model = policy.model.eval()
     memory = model.initial_state(1).detach().clone()
-    step = PolicyStep(policy.encoder, model, memory).eval()
+    cells = policy.cell_detector
+    step = PolicyStep(policy.encoder, model, memory, cells.head if cells is not None else None,
+                      context.camera.depth_range[1]).eval()
     with torch.no_grad(), warnings.catch_warnings():
         # the shape checks the tracer warns about are meant to freeze: H x W and batch 1
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
@@ -136,5 +153,6 @@ def export_metadata(policy, contract: Contract, memory: torch.Tensor) -> dict:
         "checkpoint": Path(policy.checkpoint).name,
         "checkpoint_sha256": policy.checkpoint_sha256,
         "encoder": policy.encoder.name, "encoder_fingerprint": policy.encoder.fingerprint,
+        **({"cell_head_fingerprint": policy.cell_detector.fingerprint} if policy.cell_detector else {}),
         "contract": contract.to_json(),
     }

@@ -83,8 +83,22 @@ def depth_cells(depth: np.ndarray, far: float, grid=GRID) -> np.ndarray:
     d = np.asarray(depth, np.float32)
     if d.shape[-1] == 1 and d.ndim >= 3:
         d = d[..., 0]
-    d = np.clip(np.nan_to_num(d, nan=far, posinf=far, neginf=0.0) / float(far), 0.0, 1.0)
-    return np.stack([np.median(b, axis=-1) for b in _blocks(d, grid)], axis=-1).astype(np.float32)
+    return depth_cells_torch(torch.from_numpy(np.ascontiguousarray(d)), far, grid).numpy()
+
+
+def depth_cells_torch(depth: torch.Tensor, far: float, grid=GRID) -> torch.Tensor:
+    """depth_cells on a tensor (…, H, W), traceable (the exported archive computes it): the
+    median as numpy's, the mean of the two middle values of an even count."""
+    d = torch.nan_to_num(depth.float(), nan=far, posinf=far, neginf=0.0).div(float(far)).clamp(0.0, 1.0)
+    # int(): a trace freezes the image size (the archive's H x W is fixed)
+    rows, cols = _edges(int(d.shape[-2]), grid[0]), _edges(int(d.shape[-1]), grid[1])
+    out = []
+    for r in range(grid[0]):
+        for c in range(grid[1]):
+            block = d[..., rows[r]:rows[r + 1], cols[c]:cols[c + 1]].flatten(-2)
+            ordered, n = block.sort(dim=-1).values, block.shape[-1]
+            out.append(ordered[..., n // 2] if n % 2 else (ordered[..., n // 2 - 1] + ordered[..., n // 2]) / 2)
+    return torch.stack(out, dim=-1)
 
 
 def to_uint8(x: np.ndarray) -> np.ndarray:
@@ -94,6 +108,11 @@ def to_uint8(x: np.ndarray) -> np.ndarray:
 
 def from_uint8(x: np.ndarray) -> np.ndarray:
     return np.asarray(x, np.float32) / 255.0
+
+
+def quantized(x: torch.Tensor) -> torch.Tensor:
+    """from_uint8(to_uint8(x)) on a tensor (traceable): the values a policy reads, as stored."""
+    return torch.round(x.clamp(0.0, 1.0) * 255.0) / 255.0
 
 
 def goal_cell_features(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:

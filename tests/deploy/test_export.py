@@ -2,7 +2,7 @@
 reference runner of docs/robot-interface.md (torch + numpy, run in a process that never
 imports rimbench) takes the in-process policy's actions, collisions and lidar vetoes
 included, for an argmax checkpoint and for a shipped default that samples its moves and
-gates its stop on its goal detector."""
+gates its stop on its goal detector; a goal-cells default computes its cells in the archive."""
 
 from __future__ import annotations
 
@@ -270,6 +270,48 @@ def test_the_archive_draws_stops_and_keeps_turning_as_the_policy_does(episode, t
             run = []
         else:
             run.append(a)
+
+
+def test_a_goal_cells_default_exports_with_its_cell_head(tmp_path):
+    """objectnav-habitat's default GRU reads goal cells: the archive computes them (the cell
+    head on the encoder's maps, each cell's median depth, quantised as the demos store them)
+    and its logits, memory and detector outputs are the in-process policy's over an episode."""
+    from rimbench.tasks.env import ObjectNavEnv
+
+    out = tmp_path / "gru-cells.pt"
+    meta = export_policy("gru", out, benchmark="objectnav-habitat")
+    policy = make_policy("gru", PolicyContext.from_benchmark("objectnav-habitat"))
+    assert policy.model.config.goal_cells and meta["cell_head_fingerprint"] == policy.cell_detector.fingerprint
+    net = torch.jit.load(str(out))
+    seen = []
+    real_step = policy.model.step
+    policy.model.step = lambda obs_t, state: seen.append(obs_t) or real_step(obs_t, state)
+    env = ObjectNavEnv("objectnav-habitat", "val")
+    obs, _ = env.reset(seed=5, options={"episode_index": 5})
+    goal = int(obs["objectgoal"][0])
+    policy.reset(0, goal, seed=SEED)
+    memory = net.initial_memory.clone()
+    for k in range(24):
+        before = policy.slots.step_index[0]
+        action = int(policy.act({key: v[None] for key, v in obs.items()})[0])
+        if policy.slots.step_index[0] > before:            # the model ran: the archive too
+            o = seen[-1]
+            with torch.no_grad():
+                logits, memory, p_goal, area = net(torch.from_numpy(obs["rgb"])[None],
+                                                   torch.from_numpy(obs["depth"])[None], o["gps"],
+                                                   o["compass"], o["objectgoal"], o["prev_action"],
+                                                   o["step"], memory)
+                scores = policy.model.encoder.goal_scores(o, o["objectgoal"])
+            np.testing.assert_allclose(logits.numpy()[0], policy.slots.last_logits[0].numpy(),
+                                       rtol=1e-4, atol=1e-4)
+            np.testing.assert_allclose([float(p_goal), float(area)],
+                                       [float(scores[0, 0]), float(scores[0, 1] ** 2)], rtol=1e-4, atol=1e-5)
+        obs, _, terminated, _, _ = env.step(action)
+        if terminated:
+            break
+    env.close()
+    # the goal fills most of a cell on some step: the cells entered the logits compared
+    assert len(seen) >= 10 and max(float(o["cells"][0, goal].max()) for o in seen) > 0.5
 
 
 def test_unexportable_requests_are_refused(tmp_path):
