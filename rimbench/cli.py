@@ -593,9 +593,11 @@ def encoders_pretrain(benchmark_name, houses, frames, epochs, batch, lr, seed, n
 @click.option("--out", type=click.Path(dir_okay=False),
               default="baselines/encoders/small-cnn-cells.safetensors", show_default=True,
               help="cell head file to write (safetensors)")
+@click.option("--mid-level", is_flag=True,
+              help="also read the towers' maps at twice the grid's size (space to depth)")
 @user_errors
 def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, seed, encoder,
-                            threads, out):
+                            threads, out, mid_level):
     """Train the goal-cell head (where in the frame each category is) on a frozen encoder."""
     import torch
 
@@ -606,6 +608,7 @@ def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, s
     torch.set_num_threads(threads)
     path = pretrain_cell_head(out, benchmark=benchmark_name, houses=houses, frames=frames,
                               epochs=epochs, batch=batch, lr=lr, seed=seed, encoder=encoder,
+                              levels=("final", "mid") if mid_level else ("final",),
                               provenance={"command": "rimbench " + shlex.join(sys.argv[1:])})
     click.echo(f"wrote {path}")
 

@@ -69,7 +69,7 @@ class PolicyStep(nn.Module):
         if self.cell_head is None:
             rgb_f, depth_f = self._encoder._encode_batch(rgb, depth[..., 0])
         else:
-            rgb_f, depth_f, maps = encoder_maps(self._encoder, rgb, depth[..., 0])
+            rgb_f, depth_f, maps = encoder_maps(self._encoder, rgb, depth[..., 0], self.cell_head.levels)
         obs = {"rgb": rgb_f.float(), "depth": depth_f.float(), "gps": gps, "compass": compass,
                "objectgoal": objectgoal, "prev_action": prev_action, "step": step}
         if self.cell_head is not None:

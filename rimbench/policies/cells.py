@@ -12,7 +12,9 @@ stops a policy misses are at goals it sees, small in the frame).
 - `CellHead`: a small conv on the frozen small-cnn's two final feature maps -> per cell and
   category logits of that fraction (BCE on the soft ground-truth fractions), trained by
   `rimbench encoders pretrain-cells` (rimbench.training.pretrain); the shipped one is
-  baselines/encoders/small-cnn-cells.safetensors;
+  baselines/encoders/small-cnn-cells.safetensors. With levels ("final", "mid") it also reads
+  each tower's last map at twice the grid's resolution, moved into channels (space to
+  depth), where small and far objects still cover a few pixels;
 - `CellDetector`: encoder + head: frames -> the pooled features and the predicted fractions
   in one pass; `load_cell_detector(spec)`;
 - `goal_cell_features(cells, depth, goal)` -> (…, 2G): the root of the goal's fraction per
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from rimbench.errors import RimbenchError
@@ -43,6 +46,7 @@ CELLS = GRID[0] * GRID[1]
 FORMAT = "rimbench-cell-head-1"
 META_KEY = "rimbench_cell_head"
 HIDDEN = 128                        # CellHead's hidden channels
+LEVELS = ("final", "mid")           # feature maps a head may read: the final, and 2x its size
 
 
 # ----------------------------------------------------------------------------- targets
@@ -130,9 +134,13 @@ class CellHead(nn.Module):
     category logits (B, C, h * w): a 3 x 3 conv (neighbouring cells see an object's edges),
     ReLU, a 1 x 1 conv."""
 
-    def __init__(self, in_channels: int, num_categories: int, hidden: int = HIDDEN):
+    def __init__(self, in_channels: int, num_categories: int, hidden: int = HIDDEN,
+                 levels: tuple[str, ...] = ("final",)):
         super().__init__()
+        if not levels or levels[0] != "final" or not set(levels) <= set(LEVELS) or len(set(levels)) < len(levels):
+            raise RimbenchError(f"cell head levels {list(levels)}: expected ['final'] or ['final', 'mid']")
         self.in_channels, self.num_categories, self.hidden = in_channels, num_categories, hidden
+        self.levels = tuple(levels)
         self.net = nn.Sequential(nn.Conv2d(in_channels, hidden, 3, padding=1), nn.ReLU(),
                                  nn.Conv2d(hidden, num_categories, 1))
 
@@ -140,16 +148,40 @@ class CellHead(nn.Module):
         return self.net(maps).flatten(2)
 
     def config(self) -> dict:
+        # "levels" only when not the first heads' default, so that their fingerprints stand
+        extra = {"levels": list(self.levels)} if self.levels != ("final",) else {}
         return {"in_channels": self.in_channels, "num_categories": self.num_categories,
-                "hidden": self.hidden, "grid": list(GRID)}
+                "hidden": self.hidden, "grid": list(GRID), **extra}
 
 
-def encoder_maps(encoder: SmallCNNEncoder, rgb: torch.Tensor, depth: torch.Tensor):
+def _final_and_mid(tower, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """A ConvTower's final map and its last activation at twice that size (None if none)."""
+    activations = []
+    for layer in tower.body:
+        x = layer(x)
+        if isinstance(layer, nn.ReLU):
+            activations.append(x)
+    h, w = int(x.shape[-2]), int(x.shape[-1])
+    mid = [a for a in activations if (int(a.shape[-2]), int(a.shape[-1])) == (2 * h, 2 * w)]
+    return x, (mid[-1] if mid else None)
+
+
+def encoder_maps(encoder: SmallCNNEncoder, rgb: torch.Tensor, depth: torch.Tensor,
+                 levels: tuple[str, ...] = ("final",)):
     """Raw batches (B,H,W,3) uint8 and (B,H,W) metres -> (pooled rgb, pooled depth, maps
-    (B, rgb_dim + depth_dim, h, w)); the pooled features equal encoder.encode's."""
+    (B, channels, h, w)): the two final maps (rgb_dim + depth_dim channels), then with "mid"
+    each tower's map at 2h x 2w in 4x its channels; the pooled features equal encoder.encode's."""
     net = encoder.net
-    r, d = net.maps(net.preprocess_rgb(rgb), net.preprocess_depth(depth))
-    return r.mean(dim=(2, 3)), d.mean(dim=(2, 3)), torch.cat([r, d], dim=1)
+    x_rgb, x_depth = net.preprocess_rgb(rgb), net.preprocess_depth(depth)
+    if "mid" not in levels:
+        r, d = net.maps(x_rgb, x_depth)
+        return r.mean(dim=(2, 3)), d.mean(dim=(2, 3)), torch.cat([r, d], dim=1)
+    (r, r_mid), (d, d_mid) = _final_and_mid(net.rgb, x_rgb), _final_and_mid(net.depth, x_depth)
+    if r_mid is None or d_mid is None:
+        raise RimbenchError(f"encoder {encoder.fingerprint}: no map at twice its final map's size "
+                            f"for a 'mid' cell head")
+    maps = [r, d, F.pixel_unshuffle(r_mid, 2), F.pixel_unshuffle(d_mid, 2)]
+    return r.mean(dim=(2, 3)), d.mean(dim=(2, 3)), torch.cat(maps, dim=1)
 
 
 class CellDetector:
@@ -161,14 +193,13 @@ class CellDetector:
             raise RimbenchError(f"goal cells need a small-cnn encoder, not {encoder.name!r}")
         self.encoder, self.head = encoder, head.eval().requires_grad_(False)
         self.provenance, self.source = dict(provenance or {}), source
-        channels = encoder.rgb_dim + encoder.depth_dim
-        if head.in_channels != channels:
-            raise RimbenchError(f"cell head {source or '(unsaved)'}: reads {head.in_channels} "
-                                f"channels, encoder {encoder.fingerprint} gives {channels}")
         h, w = encoder.input_size
         with torch.no_grad():
             *_, maps = encoder_maps(encoder, torch.zeros(1, h, w, 3, dtype=torch.uint8),
-                                    torch.zeros(1, h, w))
+                                    torch.zeros(1, h, w), head.levels)
+        if head.in_channels != maps.shape[1]:
+            raise RimbenchError(f"cell head {source or '(unsaved)'}: reads {head.in_channels} "
+                                f"channels, encoder {encoder.fingerprint} gives {maps.shape[1]}")
         if tuple(maps.shape[-2:]) != GRID:
             raise RimbenchError(f"encoder {encoder.fingerprint}: its final map is "
                                 f"{tuple(maps.shape[-2:])}, goal cells need {GRID}")
@@ -195,7 +226,7 @@ class CellDetector:
                 stop = min(n, start + BATCH_SIZE)
                 r = torch.from_numpy(np.ascontiguousarray(rgb[start:stop]))
                 d = torch.from_numpy(np.ascontiguousarray(depth[start:stop], dtype=np.float32))
-                fr, fd, maps = encoder_maps(enc, r, d)
+                fr, fd, maps = encoder_maps(enc, r, d, self.head.levels)
                 out[0][start:stop], out[1][start:stop] = fr.numpy(), fd.numpy()
                 out[2][start:stop] = torch.sigmoid(self.head(maps)).numpy()
         return out
@@ -220,8 +251,9 @@ class CellDetector:
             config = meta["config"]
             if meta.get("format") != FORMAT:
                 raise ValueError(f"format {meta.get('format')!r}")
-            head = CellHead(int(config["in_channels"]), int(config["num_categories"]), int(config["hidden"]))
-        except (KeyError, ValueError, TypeError) as exc:
+            head = CellHead(int(config["in_channels"]), int(config["num_categories"]), int(config["hidden"]),
+                            tuple(config.get("levels", ["final"])))
+        except (KeyError, ValueError, TypeError, RimbenchError) as exc:
             raise RimbenchError(f"cell head file {path}: not a {FORMAT} file ({exc})") from None
         load_state_strict(head, state, f"cell head file {path}")
         encoder = load_encoder(encoder)

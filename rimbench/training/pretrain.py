@@ -697,14 +697,17 @@ def pretrain_small_encoder(out_path, benchmark="objectnav-tiago", houses: int = 
 CELL_PRESENT = 0.01     # a category is in a cell from 1% of its pixels (~10 at 120 x 160): AP labels
 
 
-def _frozen_maps(encoder: SmallCNNEncoder, frames: FrameSet, batch: int = 128) -> torch.Tensor:
-    """The encoder's two final maps of every frame, (N, rgb_dim + depth_dim, h, w) float16."""
+def _frozen_maps(encoder: SmallCNNEncoder, frames: FrameSet, batch: int = 128,
+                 levels: tuple[str, ...] = ("final",)) -> torch.Tensor:
+    """The encoder's maps of every frame a head of `levels` reads (cells.encoder_maps),
+    (N, channels, h, w) float16."""
     out = None
     with torch.no_grad():
         for start in range(0, len(frames), batch):
             stop = min(len(frames), start + batch)
             *_, maps = encoder_maps(encoder, torch.from_numpy(frames.rgb[start:stop]),
-                                    torch.from_numpy(frames.depth[start:stop, ..., 0].astype(np.float32)))
+                                    torch.from_numpy(frames.depth[start:stop, ..., 0].astype(np.float32)),
+                                    levels)
             if out is None:
                 out = torch.empty((len(frames), *maps.shape[1:]), dtype=torch.float16)
             out[start:stop] = maps.half()
@@ -729,27 +732,34 @@ def _cell_metrics(head: CellHead, maps: torch.Tensor, targets: torch.Tensor, fra
 def pretrain_cell_head(out_path, benchmark="objectnav-habitat", houses: int = 100,
                        frames: int = 40000, epochs: int = 10, batch: int = 256, lr: float = 1e-3,
                        seed: int = 0, encoder=None, progress: bool = True,
-                       data: FrameSet | None = None, log=None, provenance: dict | None = None) -> Path:
+                       data: FrameSet | None = None, log=None, provenance: dict | None = None,
+                       levels: tuple[str, ...] = ("final",)) -> Path:
     """Train a CellHead on the frozen `encoder`'s (default: the shipped small-cnn) final maps
     of `frames` frames of the first `houses` train houses (or a given FrameSet), against each
     cell's category fractions (BCE on the soft fractions), and save it with its provenance.
-    AdamW, warm-up then cosine learning rate; about 10% of the houses held out."""
+    AdamW, warm-up then cosine learning rate; about 10% of the houses held out. `levels`
+    ("final", "mid"): the head also reads the towers' maps at twice the grid's size."""
     _check_pretrain_options(houses, frames, epochs, batch, lr)
     check_writable(out_path, kind="file", what="cell head file")
     log = log or tqdm.write
     enc = load_encoder(encoder)
     if not isinstance(enc, SmallCNNEncoder):
         raise RimbenchError(f"goal cells need a small-cnn encoder, not {enc.name!r}")
+    levels = tuple(levels)
+    h, w = enc.input_size
+    with torch.no_grad():   # a bad level list, or an encoder without a "mid" map, fails before any work
+        CellHead(1, 1, levels=levels)
+        encoder_maps(enc, torch.zeros(1, h, w, 3, dtype=torch.uint8), torch.zeros(1, h, w), levels)
     t0 = time.perf_counter()
     if data is None:
         data = _pretrain_frames(benchmark, houses, frames, seed, progress, None, NEAR_PROB)
     if len(data) < 2:
         raise RimbenchError(f"the cell head needs at least 2 frames, got {len(data)}")
-    maps = _frozen_maps(enc, data)
+    maps = _frozen_maps(enc, data, levels=levels)
     targets = torch.from_numpy(data.cells)
     collect_s = time.perf_counter() - t0
     torch.manual_seed(int(seed))
-    head = CellHead(maps.shape[1], len(data.categories))
+    head = CellHead(maps.shape[1], len(data.categories), levels=levels)
     train_idx, val_idx, how = _split(data, seed)
     optimizer = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=1e-4)
     steps = math.ceil(len(train_idx) / int(batch))
@@ -779,7 +789,7 @@ def pretrain_cell_head(out_path, benchmark="objectnav-habitat", houses: int = 10
     record = {"tool": "rimbench.training.pretrain.pretrain_cell_head",
               "command": (f"pretrain_cell_head({str(out_path)!r}, benchmark={data.benchmark!r}, "
                           f"houses={houses}, frames={frames}, epochs={epochs}, batch={batch}, "
-                          f"lr={lr}, seed={seed})"),
+                          f"lr={lr}, seed={seed}, levels={list(levels)})"),
               "benchmark": data.benchmark, "camera": data.camera, "frames": len(data),
               "houses": sorted(int(h) for h in np.unique(data.house)), "val_split": how,
               "collect": dict(data.info), "val_metrics": history[-1]["val"], "history": history,

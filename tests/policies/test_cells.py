@@ -91,6 +91,38 @@ def test_cell_detector_gives_the_encoders_own_features_and_saves(tmp_path):
         load_cell_detector(tmp_path / "bad.safetensors", str(enc_file))
 
 
+def test_a_mid_level_head_reads_the_maps_at_twice_the_grid(tmp_path):
+    """levels final + mid: the towers' 8 x 10 maps, space to depth, after the final ones; the
+    pooled features stay the encoder's, the level list is in the file and the fingerprint,
+    and the shipped final-only head keeps its fingerprint."""
+    from rimbench.policies.cells import encoder_maps
+
+    encoder = SmallCNNEncoder(CELL_ENCODER, seed=1)
+    rng = np.random.default_rng(0)
+    rgb = torch.from_numpy(rng.integers(0, 255, (3, 60, 80, 3), dtype=np.uint8))
+    depth = torch.from_numpy(rng.uniform(0.5, 4.0, (3, 60, 80)).astype(np.float32))
+    encoder._eval()
+    with torch.no_grad():
+        *_, final = encoder_maps(encoder, rgb, depth)
+        r, d, both = encoder_maps(encoder, rgb, depth, ("final", "mid"))
+    assert final.shape == (3, 32, *GRID) and both.shape == (3, 32 + 4 * (8 + 8), *GRID)
+    assert torch.equal(both[:, :32], final)
+    np.testing.assert_allclose(r.numpy(), encoder.encode(rgb.numpy(), depth.numpy()[..., None])[0], atol=1e-6)
+    torch.manual_seed(0)
+    mid = CellDetector(encoder, CellHead(96, 21, levels=("final", "mid")))
+    assert mid.detect(rgb.numpy(), depth.numpy()[..., None])[2].shape == (3, 21, CELLS)
+    enc_file, head_file = tmp_path / "enc.safetensors", tmp_path / "mid.safetensors"
+    encoder.save(enc_file)
+    mid.save(head_file)
+    again = load_cell_detector(head_file, str(enc_file))
+    assert again.head.levels == ("final", "mid") and again.fingerprint == mid.fingerprint
+    with pytest.raises(RimbenchError, match="reads 32 channels, encoder .* gives 96"):
+        CellDetector(encoder, CellHead(32, 21, levels=("final", "mid")))
+    with pytest.raises(RimbenchError, match="levels \\['mid'\\]"):
+        CellHead(64, 21, levels=("mid",))
+    assert load_cell_detector().fingerprint == "892565a2df229647"   # the shipped head
+
+
 def test_an_encoder_whose_map_is_not_the_grid_is_refused():
     small = SmallCNNConfig(rgb_channels=(8, 8, 16, 16, 16), depth_channels=(8, 8, 8, 16, 16),
                            rgb_dim=16, depth_dim=16, input_size=(30, 40))

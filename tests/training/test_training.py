@@ -996,7 +996,8 @@ def test_a_goal_cells_policy_sees_in_an_episode_the_cells_it_was_trained_on(cell
     assert np.median(np.abs(depth - ep.cell_depth / 255)) <= 2 / 255
 
 
-def test_the_cell_head_learns_where_the_categories_are(tmp_path):
+@pytest.mark.parametrize("levels", [("final",), ("final", "mid")])
+def test_the_cell_head_learns_where_the_categories_are(tmp_path, levels):
     """Pretrained on a few frames of one train house, the head scores the cells that show
     a category above those that do not, and its file records how it was made."""
     from rimbench.policies.cells import load_cell_detector
@@ -1007,8 +1008,10 @@ def test_the_cell_head_learns_where_the_categories_are(tmp_path):
     SmallCNNEncoder(CELL_ENCODER, seed=5).save(enc_file)
     frames = collect_frames(BENCH, seeds=[1000], frames_per_house=24, progress=False)
     out = pretrain_cell_head(tmp_path / "head.safetensors", data=frames, encoder=str(enc_file),
-                             epochs=60, batch=8, lr=3e-2, progress=False, log=lambda _: None)
+                             epochs=60, batch=8, lr=3e-2, progress=False, log=lambda _: None,
+                             levels=levels)
     detector = load_cell_detector(out, str(enc_file))
+    assert detector.head.levels == levels
     _, _, cells = detector.detect(frames.rgb, frames.depth.astype(np.float32))
     present = frames.cells >= 0.05 * 255
     assert present.any() and cells[present].mean() > 2 * cells[~present].mean()
