@@ -46,7 +46,8 @@ CELLS = GRID[0] * GRID[1]
 FORMAT = "rimbench-cell-head-1"
 META_KEY = "rimbench_cell_head"
 HIDDEN = 128                        # CellHead's hidden channels
-LEVELS = ("final", "mid")           # feature maps a head may read: the final, and 2x its size
+# the feature maps a head may read: the final ones, and also those at twice their size
+HEAD_LEVELS = (("final",), ("final", "mid"))
 
 
 # ----------------------------------------------------------------------------- targets
@@ -137,7 +138,7 @@ class CellHead(nn.Module):
     def __init__(self, in_channels: int, num_categories: int, hidden: int = HIDDEN,
                  levels: tuple[str, ...] = ("final",)):
         super().__init__()
-        if not levels or levels[0] != "final" or not set(levels) <= set(LEVELS) or len(set(levels)) < len(levels):
+        if tuple(levels) not in HEAD_LEVELS:
             raise RimbenchError(f"cell head levels {list(levels)}: expected ['final'] or ['final', 'mid']")
         self.in_channels, self.num_categories, self.hidden = in_channels, num_categories, hidden
         self.levels = tuple(levels)
