@@ -609,7 +609,7 @@ DETECTOR_MODELS = [(benchmark, kind) for benchmark in ("objectnav-habitat", "obj
 # also stop only while the goal fills 3% of the frame
 AREA_RULE = {("objectnav-habitat", "gru"): 0.03, ("objectnav-habitat", "rim"): 0.03}
 # those that read the learned goal cells too (docs/finding-objects.md, "Goal cells")
-GOAL_CELLS = {("objectnav-habitat", "gru")}
+GOAL_CELLS = {("objectnav-habitat", "gru"), ("objectnav-habitat", "rim")}
 
 
 @pytest.mark.parametrize("benchmark,kind", DETECTOR_MODELS)

@@ -353,12 +353,12 @@ def test_the_shipped_model_studies_are_the_papers_tables():
     assert main.recipe == tables.recipe and main.demos == tables.demos
     assert main.recipe["inference"] == {"sample": True, "stop_gate": 0.5, "stop_area": 0.03,
                                         "stop_threshold": 0.0}
-    # its seed-0 rows are the detector recipe's defaults, evaluated as they are (the GRU's
-    # moved when the default GRU took goal cells)
+    # its seed-0 rows are the detector recipe's defaults, evaluated as they are (the GRU's and
+    # RIM's moved when those defaults took goal cells)
     assert {v.name: v.checkpoint for v in main.variants if v.checkpoint} == \
-        {**{f"{p}-seed0": f"baselines/checkpoints/objectnav-habitat/{p}-cpu-small.safetensors"
-            for p in ("rim", "episodic")},
-         "gru-seed0": "studies/checkpoints/habitat-e18/gru-e18-cpu-small.safetensors"}
+        {"episodic-seed0": "baselines/checkpoints/objectnav-habitat/episodic-cpu-small.safetensors",
+         **{f"{p}-seed0": f"studies/checkpoints/habitat-e18/{p}-e18-cpu-small.safetensors"
+            for p in ("rim", "gru")}}
     for v in main.variants:
         if v.checkpoint:
             assert not read_checkpoint_meta(v.checkpoint)["config"].get("goal_cells")
