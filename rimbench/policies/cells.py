@@ -277,9 +277,10 @@ def shipped_cell_head() -> Path:
 _CACHE: dict = {}
 
 
-def load_cell_detector(spec=None, encoder=None) -> CellDetector:
+def load_cell_detector(spec=None, encoder=None, expect: tuple[str, str] | None = None) -> CellDetector:
     """The cell detector of head file `spec` (None or "": the shipped one) on `encoder`,
-    cached per (file, modification time, encoder) in this process."""
+    cached per (file, modification time, encoder) in this process. `expect` (fingerprint,
+    whose): refuse a head whose fingerprint is not that one, in one line naming `whose`."""
     path = Path(spec) if spec else shipped_cell_head()
     if not path.is_file():
         hint = ("build it with `rimbench encoders pretrain-cells`" if not spec
@@ -288,4 +289,8 @@ def load_cell_detector(spec=None, encoder=None) -> CellDetector:
     key = (str(path.resolve()), path.stat().st_mtime_ns, str(encoder))
     if key not in _CACHE:
         _CACHE[key] = CellDetector.load(path, encoder)
-    return _CACHE[key]
+    detector = _CACHE[key]
+    if expect and expect[0] and expect[0] != detector.fingerprint:
+        raise RimbenchError(f"{expect[1]} was made with goal cells of head {expect[0]}, but "
+                            f"{path} is {detector.fingerprint}")
+    return detector

@@ -219,11 +219,9 @@ class LearnedPolicy(Policy):
                                 f"benchmark has {len(context.categories)}")
         self.cell_detector = None
         if cfg.goal_cells and cfg.cell_source == "learned":   # the head its demos were made with
-            self.cell_detector = load_cell_detector(demo_config.get("cell_head") or None, self.encoder)
-            want = demo_config.get("cell_head_fingerprint")
-            if want and want != self.cell_detector.fingerprint:
-                raise RimbenchError(f"checkpoint {path} was trained on goal cells of head {want}, "
-                                    f"but {self.cell_detector.source} is {self.cell_detector.fingerprint}")
+            self.cell_detector = load_cell_detector(
+                demo_config.get("cell_head") or None, self.encoder,
+                expect=(demo_config.get("cell_head_fingerprint"), f"checkpoint {path}"))
 
     def _inference_rules(self, **given) -> dict:
         """Each rule as given, else as the checkpoint recommends, else the built-in default;

@@ -57,8 +57,7 @@ from tqdm import tqdm
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_bytes, atomic_write_text, check_writable, file_sha256
 from rimbench.policies.base import NEEDS, PolicyContext, make_policy
-from rimbench.policies.cells import (CELLS, depth_cells, load_cell_detector, semantic_cells,
-                                     shipped_cell_head, to_uint8)
+from rimbench.policies.cells import CELLS, depth_cells, load_cell_detector, semantic_cells, to_uint8
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
@@ -282,8 +281,10 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
     cfg = job.config
     bench = get_benchmark(cfg.benchmark)
     cells = bool(cfg.cell_head_fingerprint)
-    encoder = (_cell_detector(cfg.cell_head, cfg.encoder, cfg.cell_head_fingerprint) if cells
-               else load_encoder(cfg.encoder))
+    # a head file changed since the collection began is refused: its shards would mix two heads
+    encoder = (load_cell_detector(cfg.cell_head, cfg.encoder,
+                                  expect=(cfg.cell_head_fingerprint, "this demo collection"))
+               if cells else load_encoder(cfg.encoder))
     episode_set = generate_episode_set(bench, cfg.split, seeds=[job.seed], per_house=job.count,
                                        progress=False)
     camera = _config_camera(cfg)
@@ -314,16 +315,6 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
             "steps": int(shard.offsets[-1]), "success": sum(r["success"] for r in records),
             "shard": Path(job.shard).name,
             "scene_hash": episode_set.scene_hashes[scene_id_for_seed(job.seed)]}, data
-
-
-def _cell_detector(head: str, encoder: str, fingerprint: str):
-    """The collection's cell detector; refuses a head file changed since the collection began
-    (its shards would mix two heads' cells)."""
-    detector = load_cell_detector(head, encoder)
-    if detector.fingerprint != fingerprint:
-        raise RimbenchError(f"cell head file {head or shipped_cell_head()}: fingerprint "
-                            f"{detector.fingerprint}, but the collection began with {fingerprint}")
-    return detector
 
 
 class _Learner:

@@ -76,8 +76,10 @@ def test_cell_detector_gives_the_encoders_own_features_and_saves(tmp_path):
     enc_file, head_file = tmp_path / "enc.safetensors", tmp_path / "head.safetensors"
     detector.encoder.save(enc_file)
     detector.save(head_file)
-    again = load_cell_detector(head_file, str(enc_file))
+    again = load_cell_detector(head_file, str(enc_file), expect=(detector.fingerprint, "checkpoint c"))
     assert again.fingerprint == detector.fingerprint
+    with pytest.raises(RimbenchError, match="checkpoint c was made with goal cells of head 0{16}, but .*head.safetensors"):
+        load_cell_detector(head_file, str(enc_file), expect=("0" * 16, "checkpoint c"))
     np.testing.assert_allclose(again.detect(rgb, depth)[2], cells, atol=1e-6)
     # a head on another encoder's maps is refused, naming the file
     other = tmp_path / "other.safetensors"
