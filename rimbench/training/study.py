@@ -75,7 +75,7 @@ REFERENCE_KEYS = {"sr": "success", "spl": "spl", "soft_spl": "soft_spl"}
 
 STUDY_KEYS = ("name", "description", "benchmark", "out", "cross", "demos", "recipe", "eval",
               "variants")
-DEMOS_KEYS = ("source", "encoder", "seed", "cells", "collect")
+DEMOS_KEYS = ("source", "encoder", "seed", "cells", "cell_head", "collect")
 COLLECT_DEFAULTS = {"split": "train", "episodes": 1900, "per_house": 10, "expert": "explore",
                     "perturb": 0.2, "face_goal": True, "inside_steps": 0, "seed": 0,
                     "encoder": "small-cnn"}
@@ -219,6 +219,18 @@ def load_study(path: str | Path) -> Study:
                  variants=variants)
 
 
+def _cells_spec(demos: dict) -> dict:
+    """The goal cells' part of a demos stage's spec (empty without cells, as before they existed)."""
+    if not demos["cells"]:
+        return {}
+    return {"cells": True, **({"cell_head": demos["cell_head"]} if demos["cell_head"] else {})}
+
+
+def _cells_argument(demos: dict) -> str | None:
+    """collect/refeature_demos' `cells`: None (none), "" (the shipped head) or the head file."""
+    return demos["cell_head"] if demos["cells"] else None
+
+
 def _benchmark(check: _Checker, name: str, key: str) -> Benchmark:
     try:
         return get_benchmark(name)
@@ -251,11 +263,19 @@ def _demos(check: _Checker, table, benchmark: str) -> tuple[dict, str | None]:
                        f"[demos.collect] table to collect it")
         if not finished:
             pending, robot = True, _benchmark(check, benchmark, "benchmark").robot
+    # goal cells (policies.cells): every variant's demos re-rendered with them, from the
+    # shipped cell head or the head file `cell_head`
+    cells = check.value(table, "cells", "demos", (bool,), False)
+    cell_head = check.value(table, "cell_head", "demos", (str,), "")
+    if cell_head and not cells:
+        check.fail("demos.cell_head", "needs cells = true")
+    if cell_head and not Path(cell_head).is_file():
+        check.fail("demos.cell_head", f"{cell_head}: file not found (make it with "
+                   f"`rimbench encoders pretrain-cells`)")
     return {"source": source, "collect_source": pending, "collect": collect,
             "encoder": check.value(table, "encoder", "demos", (str,), encoder),
             "seed": check.value(table, "seed", "demos", (int,), 0),
-            # goal cells (policies.cells): every variant's demos re-rendered with them
-            "cells": check.value(table, "cells", "demos", (bool,), False)}, robot
+            "cells": cells, "cell_head": cell_head}, robot
 
 
 def _collect(check: _Checker, table) -> dict:
@@ -582,6 +602,11 @@ class _StudyRun:
         spec = {"benchmark": benchmark, "collect": c, "folder": str(folder)}
         return self._stage(f"demos-source-{variant.robot}", spec, work)["demos"]
 
+    def _cell_head(self):
+        from rimbench.policies.cells import load_cell_detector
+
+        return load_cell_detector(self.study.demos["cell_head"] or None, self.study.demos["encoder"])
+
     def _variant_demos(self, variant: Variant, source: str) -> None:
         """The source re-rendered with the variant's camera (the source itself where its
         camera and encoder are the variant's already, an earlier variant's folder where
@@ -592,10 +617,10 @@ class _StudyRun:
         source_camera = recorded_camera(config.get("camera"), config.get("benchmark"))
         folder = self.out / "demos" / variant.name
         spec = {"source": source, "camera": variant.spec.to_dict(), "encoder": demos["encoder"],
-                "seed": demos["seed"], **({"cells": True} if demos["cells"] else {})}
+                "seed": demos["seed"], **_cells_spec(demos)}
         same = (source_camera is not None and not source_camera.differences(variant.spec)
                 and config.get("encoder") == demos["encoder"]
-                and bool(config.get("cell_head_fingerprint")) >= demos["cells"])
+                and (not demos["cells"] or config.get("cell_head_fingerprint") == self._cell_head().fingerprint))
 
         def work():
             if same:
@@ -605,7 +630,7 @@ class _StudyRun:
                 return shared
             made = refeature_demos(source, folder, encoder=demos["encoder"], workers=self.workers,
                                    seed=demos["seed"], camera=variant.camera, progress=self.progress,
-                                   cells="" if demos["cells"] else None,
+                                   cells=_cells_argument(demos),
                                    command=f"rimbench study {self.study.path}")
             _check_camera(folder, CameraSpec.from_dict(made.config.camera), variant)
             return {"demos": str(folder), "rerendered": True}
@@ -664,7 +689,7 @@ class _StudyRun:
         skip = d["skip_houses"] + (round_ - 1) * math.ceil(d["episodes"] / d["per_house"])
         spec = {"learner_sha256": file_sha256(learner), "dagger": d, "skip_houses": skip,
                 "camera": variant.spec.to_dict(), "encoder": self.study.demos["encoder"],
-                **({"cells": True} if self.study.demos["cells"] else {})}
+                **_cells_spec(self.study.demos)}
 
         def work():
             collect_demos(folder, benchmark=variant.benchmark, split=d["split"],
@@ -672,7 +697,7 @@ class _StudyRun:
                           per_house=d["per_house"], encoder=self.study.demos["encoder"],
                           learner=learner, expert_share=d["expert_share"], skip_houses=skip,
                           camera=variant.camera, progress=self.progress,
-                          cells="" if self.study.demos["cells"] else None,   # as the first demos
+                          cells=_cells_argument(self.study.demos),   # as the first demos
                           command=f"rimbench study {self.study.path}")
             return {"demos": str(folder)}
 

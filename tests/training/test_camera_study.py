@@ -218,6 +218,10 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
         VARIANTS.replace(low, low + "\nmodel = { goal_cells = true }"))
     assert ": demos.cells: 'yes' must be true or false" in error(
         **{'encoder = "': 'cells = "yes"\nencoder = "'})
+    assert ": demos.cell_head: needs cells = true" in error(
+        **{'encoder = "': f'cell_head = "{study["encoder"]}"\nencoder = "'})
+    assert f": demos.cell_head: {tmp_path}/no-head.safetensors: file not found" in error(
+        **{'encoder = "': f'cells = true\ncell_head = "{tmp_path}/no-head.safetensors"\nencoder = "'})
 
 
 def test_the_shipped_studies_load_with_the_papers_cameras():
@@ -374,4 +378,5 @@ def test_variants_rendered_alike_share_one_demo_folder(tmp_path):
     stages.finish("demos-a", spec, {"demos": "out/demos/a", "rerendered": True})
     assert stages.alike("demos-", dict(spec)) == {"demos": "out/demos/a", "rerendered": True}
     assert stages.alike("demos-", {**spec, "cells": False}) is None
+    assert stages.alike("demos-", {**spec, "cell_head": "mid.safetensors"}) is None   # another head
     assert stages.alike("train-", spec) is None
