@@ -282,6 +282,11 @@ def load_cell_detector(spec=None, encoder=None, expect: tuple[str, str] | None =
     cached per (file, modification time, encoder) in this process. `expect` (fingerprint,
     whose): refuse a head whose fingerprint is not that one, in one line naming `whose`."""
     path = Path(spec) if spec else shipped_cell_head()
+    if spec and not path.is_absolute() and not path.is_file():
+        # a shipped head as the records name it (baselines/encoders/...), from any folder
+        from rimbench.resources import data_root
+
+        path = data_root() / path if (data_root() / path).is_file() else path
     if not path.is_file():
         hint = ("build it with `rimbench encoders pretrain-cells`" if not spec
                 else "pass an existing head file")

@@ -162,3 +162,17 @@ def test_the_goal_cells_reach_the_action_logits():
     assert not torch.allclose(logits(cells=seen, cell_depth=near), logits(cells=seen, cell_depth=far))
     with pytest.raises(RimbenchError, match="needs `cells` and `cell_depth`"):
         model.step({k: v for k, v in obs.items() if k != "cells"}, model.initial_state(1))
+
+
+def test_a_shipped_head_named_as_records_name_it_loads_from_any_folder(tmp_path, monkeypatch):
+    """Demos record a shipped head by its checkout path (baselines/encoders/...): a policy
+    trained on them finds it from another working directory too; a path that is nowhere
+    is refused naming it."""
+    from rimbench.policies.cells import shipped_cell_head
+
+    monkeypatch.chdir(tmp_path)
+    recorded = "baselines/encoders/small-cnn-cells.safetensors"
+    assert load_cell_detector(recorded).fingerprint == load_cell_detector("").fingerprint
+    assert load_cell_detector(recorded).source == load_cell_detector(shipped_cell_head()).source
+    with pytest.raises(RimbenchError, match="cell head file baselines/encoders/none.safetensors: file not found"):
+        load_cell_detector("baselines/encoders/none.safetensors")
