@@ -94,6 +94,10 @@ def compare(side_a: list[str | Path], side_b: list[str | Path], n_boot: int = 20
              f"({len(side_b)} run{'s' * (len(side_b) > 1)}); {result['episodes']} paired episodes "
              f"in {result['houses']} houses, 95% CI by house-cluster bootstrap",
              "", "| Metric | A | B | A - B | 95% CI |", "|---|---:|---:|---:|---:|"]
+    held = {Path(d).name: len(records) for d, (_, records) in loaded.items()}
+    if any(n != result["episodes"] for n in held.values()):   # e.g. a run still going
+        lines[1:1] = ["", f"Not all runs hold the same episodes ({', '.join(f'{k}: {n}' for k, n in held.items())}): "
+                          f"only the {result['episodes']} they all hold are paired."]
     for measure in shown:
         r = result[measure.name]
         lines.append(f"| {measure.label} | {r['a']:.3f} | {r['b']:.3f} | {r['diff']:+.3f} | "

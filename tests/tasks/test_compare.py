@@ -62,6 +62,12 @@ def test_compare_prints_the_table_and_refuses_other_episode_sets(tmp_path):
     text = compare([a], [b], n_boot=200)
     assert "6 paired episodes in 3 houses" in text
     assert "| SR | 0.667 | 0.167 | +0.500 |" in text
+    assert "Not all runs" not in text
+    # a run still going: said in the header, the table on the episodes both hold
+    short = _run(tmp_path, "short", [0, 1, 0, 0], houses[:4])
+    text = compare([a], [short], n_boot=200)
+    assert "Not all runs hold the same episodes (a: 6, short: 4): only the 4 they all hold are paired." in text
+    assert "4 paired episodes in 2 houses" in text and "| SR | 0.750 | 0.250 | +0.500 |" in text
     other = _run(tmp_path, "c", [0] * 6, houses, episode_set="xyz")
     with pytest.raises(RimbenchError, match="different episode_set_hash"):
         compare([a], [other])
