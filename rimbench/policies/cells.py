@@ -274,6 +274,19 @@ def shipped_cell_head() -> Path:
     return data_path("baselines", "encoders", "small-cnn-cells.safetensors")
 
 
+def cell_head_path(spec=None) -> Path:
+    """The file of head `spec` (None or "": the shipped one); a relative path missing here is
+    looked up in the data root, as demos record a shipped head (baselines/encoders/...)."""
+    if not spec:
+        return shipped_cell_head()
+    path = Path(spec)
+    if not path.is_absolute() and not path.is_file():
+        from rimbench.resources import data_root
+
+        path = data_root() / path if (data_root() / path).is_file() else path
+    return path
+
+
 _CACHE: dict = {}
 
 
@@ -281,12 +294,7 @@ def load_cell_detector(spec=None, encoder=None, expect: tuple[str, str] | None =
     """The cell detector of head file `spec` (None or "": the shipped one) on `encoder`,
     cached per (file, modification time, encoder) in this process. `expect` (fingerprint,
     whose): refuse a head whose fingerprint is not that one, in one line naming `whose`."""
-    path = Path(spec) if spec else shipped_cell_head()
-    if spec and not path.is_absolute() and not path.is_file():
-        # a shipped head as the records name it (baselines/encoders/...), from any folder
-        from rimbench.resources import data_root
-
-        path = data_root() / path if (data_root() / path).is_file() else path
+    path = cell_head_path(spec)
     if not path.is_file():
         hint = ("build it with `rimbench encoders pretrain-cells`" if not spec
                 else "pass an existing head file")

@@ -48,6 +48,7 @@ import numpy as np
 
 from rimbench.errors import RimbenchError
 from rimbench.io import atomic_write_text, check_writable, file_sha256
+from rimbench.policies.cells import cell_head_path, load_cell_detector
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.config import ModelConfig
 from rimbench.policies.learned import INFERENCE_DEFAULTS
@@ -269,7 +270,7 @@ def _demos(check: _Checker, table, benchmark: str) -> tuple[dict, str | None]:
     cell_head = check.value(table, "cell_head", "demos", (str,), "")
     if cell_head and not cells:
         check.fail("demos.cell_head", "needs cells = true")
-    if cell_head and not Path(cell_head).is_file():
+    if cell_head and not cell_head_path(cell_head).is_file():
         check.fail("demos.cell_head", f"{cell_head}: file not found (make it with "
                    f"`rimbench encoders pretrain-cells`)")
     return {"source": source, "collect_source": pending, "collect": collect,
@@ -603,8 +604,6 @@ class _StudyRun:
         return self._stage(f"demos-source-{variant.robot}", spec, work)["demos"]
 
     def _cell_head(self):
-        from rimbench.policies.cells import load_cell_detector
-
         return load_cell_detector(self.study.demos["cell_head"] or None, self.study.demos["encoder"])
 
     def _variant_demos(self, variant: Variant, source: str) -> None:
