@@ -321,6 +321,9 @@ def episodes_check(benchmark_name, split, houses, full):
               help="rim/gru/episodic trained with --goal-detector: take the argmax stop only "
                    "while the detector puts the goal's pixel fraction at least this (a near goal "
                    "fills more of the frame; default 0: off)")
+@click.option("--stop-near", type=float, default=None, metavar="M",
+              help="rim/gru/episodic trained on goal cells: take the argmax stop only while a "
+                   "cell showing the goal has a median depth of at most M metres (default 0: off)")
 @click.option("--sample/--argmax", default=None,
               help="rim/gru/episodic: draw each move from the policy's distribution (as Habitat-web's "
                    "evaluation does; stop stays the argmax's; seeded per episode), or take the argmax "
@@ -346,7 +349,7 @@ def episodes_check(benchmark_name, split, houses, full):
 def run(policy, benchmark_name, split, episode_count, workers, backend, address, shard,
         policy_in_workers, seed, out,
         episode_file, plots, video, checkpoint, lidar_guard, stop_threshold, stop_gate, stop_area,
-        sample, sample_stop, no_reversal, oracle_stop, camera_mismatch, base, camera):
+        stop_near, sample, sample_stop, no_reversal, oracle_stop, camera_mismatch, base, camera):
     """Evaluate a policy on a benchmark split; resumable, writes results and a summary."""
     from rimbench.tasks.benchmark import get_benchmark
     from rimbench.tasks.evaluation import evaluate
@@ -358,7 +361,7 @@ def run(policy, benchmark_name, split, episode_count, workers, backend, address,
     policy_kwargs = {k: v for k, v in (("checkpoint", checkpoint), ("lidar_guard", lidar_guard),
                                        ("stop_threshold", stop_threshold),
                                        ("stop_gate", stop_gate), ("stop_area", stop_area),
-                                       ("sample", sample),
+                                       ("stop_near", stop_near), ("sample", sample),
                                        ("sample_stop", sample_stop), ("no_reversal", no_reversal))
                    if v is not None}
     summary = evaluate(policy, benchmark=benchmark, split=split, episodes=episode_count,
@@ -675,7 +678,7 @@ def encoders_pretrain_cells(benchmark_name, houses, frames, epochs, batch, lr, s
 @click.option("--export-inference", default=None, metavar="RULES",
               help="with --export: the inference rules the export recommends to `run`, e.g. "
                    "'sample,stop_gate=0.5' (rules: sample, sample_stop, no_reversal, stop_gate, "
-                   "stop_area, stop_threshold, lidar_guard)")
+                   "stop_area, stop_near, stop_threshold, lidar_guard)")
 @click.option("--finetune", "finetune_from", type=click.Path(dir_okay=False), default=None,
               metavar="CKPT",
               help="fine-tune this checkpoint (its model and config) on --demos: a demo folder "
@@ -818,14 +821,15 @@ def parse_inference_rules(text: str) -> dict:
             if value and value.lower() not in ("true", "false"):
                 raise RimbenchError(f"--export-inference {item!r}: {name} takes no value (or true/false)")
             rules[name] = value.lower() != "false"
-        elif name in ("stop_gate", "stop_area", "stop_threshold", "lidar_guard"):
+        elif name in ("stop_gate", "stop_area", "stop_near", "stop_threshold", "lidar_guard"):
             try:
                 rules[name] = float(value)
             except ValueError:
                 raise RimbenchError(f"--export-inference {item!r}: {name} needs a number") from None
         else:
             raise RimbenchError(f"--export-inference {item!r}: unknown rule {name!r} (sample, "
-                                f"sample_stop, no_reversal, stop_gate, stop_area, stop_threshold, lidar_guard)")
+                                f"sample_stop, no_reversal, stop_gate, stop_area, stop_near, stop_threshold, "
+                                f"lidar_guard)")
     return rules
 
 

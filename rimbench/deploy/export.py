@@ -107,6 +107,9 @@ def export_policy(policy_name: str, out, benchmark: str = "objectnav-tiago",
     if policy.ground_truth_goal or policy.ground_truth_cells:
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads the simulator's ground-truth "
                             f"goal detector: a robot cannot feed it")
+    if policy.stop_near > 0:
+        raise RimbenchError(f"checkpoint {policy.checkpoint} runs with stop_near={policy.stop_near:g}, "
+                            f"which the archive's outputs do not carry yet: serve it with `rimbench serve` instead")
     if policy.model.config.visit_map:
         raise RimbenchError(f"checkpoint {policy.checkpoint} reads a visit map, which the "
                             f"archive's inputs do not carry yet: serve it with `rimbench serve` instead")

@@ -128,6 +128,16 @@ def goal_cell_features(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Ten
     return torch.cat([root, root * depth.to(root.dtype)], dim=-1)
 
 
+def goal_nearest(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Tensor, far: float,
+                 share: float = 0.1) -> torch.Tensor:
+    """cells (…, C, G), depth (…, G) in [0, 1], goal (…) long -> (…) metres: the smallest
+    median depth of the cells where the goal's share is >= share (inf where none is)."""
+    index = goal.reshape(*goal.shape, 1, 1).expand(*goal.shape, 1, cells.shape[-1])
+    mine = cells.gather(-2, index).squeeze(-2) >= share
+    metres = depth.to(torch.float32) * float(far)
+    return torch.where(mine, metres, torch.full_like(metres, float("inf"))).amin(-1)
+
+
 # ----------------------------------------------------------------------------- the head
 
 class CellHead(nn.Module):

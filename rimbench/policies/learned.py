@@ -47,7 +47,8 @@ import torch
 from rimbench.errors import RimbenchError
 from rimbench.io import file_sha256
 from rimbench.policies.base import Policy, PolicyContext, episode_rng
-from rimbench.policies.cells import depth_cells, from_uint8, load_cell_detector, semantic_cells, to_uint8
+from rimbench.policies.cells import (depth_cells, from_uint8, goal_nearest, load_cell_detector,
+                                     semantic_cells, to_uint8)
 from rimbench.policies.checkpoint import load_checkpoint, update_checkpoint_extra
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.inference import (CollisionMask, LidarGuard, assign_state, extend_state,
@@ -70,7 +71,10 @@ def shipped_checkpoint(name: str, benchmark: str = ""):
 # The inference rules a caller or a checkpoint may set, with their built-in defaults (the
 # paper's: plain argmax, own stop, the real-robot lidar guard at 0.5 m).
 INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "stop_area": 0.0,
-                      "sample": False, "sample_stop": False, "no_reversal": False}
+                      "stop_near": 0.0, "sample": False, "sample_stop": False, "no_reversal": False}
+# stop_near's "the goal is in this cell": a tenth of its pixels (the learned cells see the goal
+# at 83% of the expert's stops at this share, 71% at a quarter)
+NEAR_SHARE = 0.1
 
 
 def set_inference_defaults(path, **rules) -> None:
@@ -140,8 +144,8 @@ class LearnedPolicy(Policy):
     def __init__(self, context: PolicyContext, checkpoint: str | None = None, encoder: str | None = None,
                  threads: int | None = None, lidar_guard: float | None = None, own_stop: bool = True,
                  stop_threshold: float | None = None, stop_gate: float | None = None,
-                 stop_area: float | None = None, sample: bool | None = None,
-                 sample_stop: bool | None = None, no_reversal: bool | None = None):
+                 stop_area: float | None = None, stop_near: float | None = None,
+                 sample: bool | None = None, sample_stop: bool | None = None, no_reversal: bool | None = None):
 
         super().__init__(context)
         # one thread by default: batch-1 steps gain nothing from more, and eval workers share cores
@@ -149,7 +153,7 @@ class LearnedPolicy(Policy):
         torch.set_num_threads(self.threads)
         self._load(context, checkpoint, encoder)
         rules = self._inference_rules(lidar_guard=lidar_guard, stop_threshold=stop_threshold,
-                                      stop_gate=stop_gate, stop_area=stop_area, sample=sample,
+                                      stop_gate=stop_gate, stop_area=stop_area, stop_near=stop_near, sample=sample,
                                       sample_stop=sample_stop, no_reversal=no_reversal)
         lidar_guard, stop_threshold = rules["lidar_guard"], rules["stop_threshold"]
         stop_gate, sample = rules["stop_gate"], rules["sample"]
@@ -173,6 +177,12 @@ class LearnedPolicy(Policy):
                 raise RimbenchError(f"{name}={value}: checkpoint {self.checkpoint} has no goal "
                                     f"detector (train it with --goal-detector)")
         self.stop_gate, self.stop_area = float(stop_gate), float(rules["stop_area"])
+        self.stop_near = float(rules["stop_near"])
+        if self.stop_near < 0:
+            raise RimbenchError(f"stop_near={self.stop_near}: a distance in metres, 0 for off")
+        if self.stop_near > 0 and not cfg.goal_cells:
+            raise RimbenchError(f"stop_near={self.stop_near}: checkpoint {self.checkpoint} has no "
+                                f"goal cells (train it on demos with cells)")
         self.sample = bool(sample)
         if lidar_guard < 0:
             raise RimbenchError(f"lidar_guard={lidar_guard}: a distance in metres, 0 for off")
@@ -357,11 +367,16 @@ class LearnedPolicy(Policy):
         return obs_t
 
     def _goal_in_view(self, obs_t: dict) -> np.ndarray:
-        """Per row of obs_t: do the stop gate and the area rule pass (always, without them)?"""
-        if self.stop_gate <= 0 and self.stop_area <= 0:
-            return np.ones(len(obs_t["rgb"]), bool)
-        scores = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])   # [P, sqrt(area)]
-        return ((scores[:, 0] >= self.stop_gate) & (scores[:, 1] ** 2 >= self.stop_area)).numpy()
+        """Per row of obs_t: do the stop gate, the area rule and the near rule pass (always,
+        without them)?"""
+        seen = np.ones(len(obs_t["rgb"]), bool)
+        if self.stop_gate > 0 or self.stop_area > 0:
+            scores = self.model.encoder.goal_scores(obs_t, obs_t["objectgoal"])   # [P, sqrt(area)]
+            seen &= ((scores[:, 0] >= self.stop_gate) & (scores[:, 1] ** 2 >= self.stop_area)).numpy()
+        if self.stop_near > 0:
+            seen &= goal_nearest(obs_t["cells"], obs_t["cell_depth"], obs_t["objectgoal"],
+                                 self.context.camera.depth_range[1], NEAR_SHARE).numpy() <= self.stop_near
+        return seen
 
     def _withheld(self, logits, goal_seen: bool = True) -> frozenset[int]:
         """The actions not to take from these logits: the withheld stop (own_stop=False), a

@@ -11,7 +11,7 @@ import torch
 
 from rimbench.errors import RimbenchError
 from rimbench.policies.cells import (CELLS, GRID, CellDetector, CellHead, depth_cells, from_uint8,
-                                     goal_cell_features, load_cell_detector, semantic_cells, to_uint8)
+                                     goal_cell_features, goal_nearest, load_cell_detector, semantic_cells, to_uint8)
 from rimbench.policies.encoders import SmallCNNConfig, SmallCNNEncoder
 
 # a tiny encoder whose final map is the 4 x 5 grid: 60 x 80 input, strides 4, 2, 2, 1, 1
@@ -130,6 +130,20 @@ def test_an_encoder_whose_map_is_not_the_grid_is_refused():
                            rgb_dim=16, depth_dim=16, input_size=(30, 40))
     with pytest.raises(RimbenchError, match=re.escape(f"goal cells need {GRID}")):
         CellDetector(SmallCNNEncoder(small), CellHead(32, 21))
+
+
+def test_goal_nearest_reads_the_nearest_cell_showing_the_goal():
+    """The smallest depth over the goal's cells at or above the share, in metres; another
+    category's nearer cell does not count; no goal cell: inf."""
+    cells = torch.zeros(3, 21, CELLS)
+    depth = torch.full((3, CELLS), 0.8)
+    cells[0, 4, [2, 7]] = torch.tensor([0.3, 0.1])
+    depth[0, [2, 7]] = torch.tensor([0.6, 0.2])    # 3 m and 1 m
+    cells[0, 9, 11], depth[0, 11] = 1.0, 0.1        # another category, nearer
+    cells[1, 4, 3], depth[1, 3] = 0.05, 0.1         # under the share
+    cells[2, 4, 5] = 1.0
+    got = goal_nearest(cells, depth, torch.tensor([4, 4, 4]), far=5.0, share=0.1)
+    np.testing.assert_allclose(got.numpy(), [1.0, np.inf, 4.0], rtol=1e-6)
 
 
 def test_the_goal_cells_reach_the_action_logits():

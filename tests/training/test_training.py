@@ -567,6 +567,37 @@ def test_stop_area_stops_only_when_the_goal_fills_enough_of_the_frame(checkpoint
         _fixed_logits_policy(checkpoints["gru"], logits, stop_area=0.02)
 
 
+def test_stop_near_stops_only_when_a_goal_cell_is_near(checkpoints, tmp_path):
+    """stop_near=d on a goal-cells checkpoint (ground-truth cells, so the frame decides): the
+    goal (category 3) fills the top-left cell either way; the policy stops when that cell's
+    depth is 0.8 m and not at 3 m, nor when the goal is nowhere in view; a checkpoint without
+    goal cells and a negative distance are refused."""
+    import dataclasses
+
+    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
+    from rimbench.policies.registry import make_model
+
+    plain = load_checkpoint(checkpoints["gru"])
+    config = dataclasses.replace(plain.config, goal_cells=True, cell_source="ground-truth")
+    model = make_model("gru", config)
+    model.load_state_dict(plain.state_dict(), strict=False)
+    path = save_checkpoint(tmp_path / "gru-cells-gt.safetensors", model, config, plain.checkpoint_extra)
+    logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
+    for goal_depth, goal_id, want in ((0.8, 3, Action.STOP), (3.0, 3, Action.MOVE_FORWARD),
+                                      (0.8, 5, Action.MOVE_FORWARD)):
+        for near, rule_wants in ((1.5, want), (0.0, Action.STOP)):
+            policy, obs = _fixed_logits_policy(path, logits, stop_near=near)
+            obs["depth"][:] = 4.0
+            obs["depth"][0, :12, :13] = goal_depth          # the top-left cell of the 4 x 5 grid
+            obs["semantic"] = -np.ones((1, 48, 64, 1), np.int64)
+            obs["semantic"][0, :12, :13] = goal_id
+            assert policy.act(obs)[0] == rule_wants, (goal_depth, goal_id, near)
+    with pytest.raises(RimbenchError, match="no goal cells"):
+        _fixed_logits_policy(checkpoints["gru"], logits, stop_near=1.5)
+    with pytest.raises(RimbenchError, match="stop_near"):
+        _fixed_logits_policy(path, logits, stop_near=-1.0)
+
+
 def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_path):
     """A checkpoint trained with detector_source="ground-truth" asks the runner for the
     semantic observation, and its stop gate passes exactly when the frame shows the goal
