@@ -82,7 +82,7 @@ COLLECT_DEFAULTS = {"split": "train", "episodes": 1900, "per_house": 10, "expert
                     "encoder": "small-cnn"}
 RECIPE_KEYS = ("policy", "config", "epochs", "batch", "seed", "threads", "blind",
                "goal_detector", "goal_swap", "model", "inference", "dagger")
-INFERENCE_KEYS = ("sample", "stop_gate", "stop_area", "stop_threshold")
+INFERENCE_KEYS = ("sample", "stop_gate", "stop_area", "stop_near", "stop_threshold")
 DAGGER_DEFAULTS = {"rounds": 0, "episodes": 400, "per_house": 10, "expert": "explore",
                    "expert_share": 0.0, "split": "train", "skip_houses": 0}
 EVAL_DEFAULTS = {"split": "val", "episodes": None, "episode_file": None, "seed": 0, "plots": 0,
@@ -327,6 +327,10 @@ def _recipe(check: _Checker, table) -> dict:
         inference["stop_area"] = check.within(
             check.value(rules, "stop_area", "recipe.inference", (float,), 0.0),
             "recipe.inference.stop_area", 0.0, 0.999, "in [0, 1)")
+    if "stop_near" in rules:   # metres; only when given, as stop_area
+        inference["stop_near"] = check.within(
+            check.value(rules, "stop_near", "recipe.inference", (float,), 0.0),
+            "recipe.inference.stop_near", 0.0, math.inf, ">= 0")
     for key in ("stop_gate", "stop_area"):
         if inference.get(key, 0) > 0 and not model.get("goal_detector"):
             check.fail(f"recipe.inference.{key}", "needs goal_detector = true")
@@ -392,6 +396,9 @@ def _variants(check: _Checker, entries, benchmark: str, demos: dict,
             _check_checkpoint(check, variant, recipe, f"variants[{i}].checkpoint", gates)
         elif gates and not variant.trains(recipe)["model"].get("goal_detector"):
             check.fail(f"variants[{i}].model.goal_detector", f"recipe.inference.{gates[0]} needs it true")
+        if (recipe["inference"].get("stop_near", 0) > 0 and not variant.checkpoint
+                and not variant.trains(recipe)["model"].get("goal_cells")):
+            check.fail(f"variants[{i}].model.goal_cells", "recipe.inference.stop_near needs it true")
         if variant.trains(recipe)["model"].get("goal_cells") and not demos["cells"] and not variant.checkpoint:
             check.fail(f"variants[{i}].model.goal_cells", "needs demos with goal cells: [demos] cells = true")
         variants.append(variant)

@@ -214,6 +214,10 @@ def test_a_bad_study_file_is_one_line_naming_the_key(study, tmp_path):
         **{"stop_gate = 0.5": "stop_gate = 0.5\nstop_area = 1.5"})
     assert ": recipe.inference.stop_area: needs goal_detector = true" in error(
         **{"goal_detector = true": "goal_detector = false", "stop_gate = 0.5": "stop_area = 0.03"})
+    assert ": recipe.inference.stop_near: -1.0 must be >= 0" in error(
+        **{"stop_gate = 0.5": "stop_gate = 0.5\nstop_near = -1.0"})
+    assert ": variants[0].model.goal_cells: recipe.inference.stop_near needs it true" in error(
+        **{"stop_gate = 0.5": "stop_gate = 0.5\nstop_near = 1.5"})
     assert ": variants[0].model.goal_cells: needs demos with goal cells: [demos] cells = true" in error(
         VARIANTS.replace(low, low + "\nmodel = { goal_cells = true }"))
     assert ": demos.cells: 'yes' must be true or false" in error(
