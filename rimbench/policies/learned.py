@@ -20,6 +20,10 @@ goal, previous action and step index, take the best action the rules allow
   fraction at >= a: a goal in view may still be metres away, and a near one fills more of
   the frame (objectnav-habitat demos: median 0.10 at the expert's stop, 0.008 where the
   goal is seen from more than 2 m);
+- `stop_near=d` (m, 0: off), on a goal-cells checkpoint, takes an argmax stop only while a
+  cell where the goal's share is >= NEAR_SHARE has a median depth <= d: the area rule
+  guesses nearness, the cells measure it (objectnav-habitat demos, the shipped head's cells
+  at the expert's stop: median 0.75 m, 90% within 1.3 m; five steps before it, 1.4 m);
 - `sample=True` draws each move from the model's softmax (over the actions the rules
   allow, stop excluded) instead of taking the argmax, close to Habitat-web's and PIRLNav's
   behaviour-cloning evaluation (`act(..., deterministic=False)`), which samples stop too; a
@@ -72,8 +76,8 @@ def shipped_checkpoint(name: str, benchmark: str = ""):
 # paper's: plain argmax, own stop, the real-robot lidar guard at 0.5 m).
 INFERENCE_DEFAULTS = {"lidar_guard": 0.5, "stop_threshold": 0.0, "stop_gate": 0.0, "stop_area": 0.0,
                       "stop_near": 0.0, "sample": False, "sample_stop": False, "no_reversal": False}
-# stop_near's "the goal is in this cell": a tenth of its pixels (the learned cells see the goal
-# at 83% of the expert's stops at this share, 71% at a quarter)
+# stop_near's "the goal is in this cell": a tenth of its pixels (the shipped head's cells show
+# the goal at 76% of the expert's stops at this share, 61% at a quarter)
 NEAR_SHARE = 0.1
 
 
