@@ -61,6 +61,7 @@ from rimbench.policies.cells import CELLS, depth_cells, load_cell_detector, sema
 from rimbench.policies.checkpoint import read_checkpoint_meta
 from rimbench.policies.encoders import load_encoder
 from rimbench.policies.fbe import FBEPolicy
+from rimbench.policies.learned import INFERENCE_DEFAULTS
 from rimbench.policies.losses import inflection_coefficient
 from rimbench.resources import source_revision
 from rimbench.robots.embodiment import get_embodiment
@@ -99,6 +100,9 @@ class DemoConfig:
     inside_steps: int = 0              # forward steps it walks on inside the success region first
     learner: str = ""                  # DAgger: the checkpoint that drives (its sha256 below)
     learner_sha256: str = ""
+    # DAgger: the inference rules it drives with (LearnedPolicy keywords, e.g. the study's
+    # sample and stop gate); {}: the checkpoint's own
+    learner_rules: dict = dataclasses.field(default_factory=dict)
     expert_share: float = 1.0          # DAgger: P(a free step runs the expert's action)
     skip_houses: int = 0               # the collection starts at the split's house number this
     camera: dict = dataclasses.field(default_factory=dict)   # CameraSpec.to_dict of the frames'
@@ -289,7 +293,7 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
                                        progress=False)
     camera = _config_camera(cfg)
     context = PolicyContext.from_benchmark(bench, camera=camera)   # FBE maps with this camera
-    driver = _Learner(cfg.learner, context) if cfg.learner else None
+    driver = _Learner(cfg.learner, context, cfg.learner_rules) if cfg.learner else None
     env = ObjectNavEnv(bench, split=cfg.split, camera=camera, episodes=episode_set, semantic=True,
                        expert=True, lidar=driver is not None and "lidar" in driver.policy.needs)
     # FBE's depth mapping gives the explored / obstacle map the map target is cut from.
@@ -320,9 +324,9 @@ def _collect_house_data(job: _HouseJob) -> tuple[dict, bytes]:
 class _Learner:
     """A learned policy driving one env for a DAgger collection (batch slot 0)."""
 
-    def __init__(self, checkpoint: str, context):
+    def __init__(self, checkpoint: str, context, rules: dict | None = None):
         kind = read_checkpoint_meta(checkpoint)["kind"]
-        self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint)
+        self.policy = make_policy(kind, context.replace(num_envs=1), checkpoint=checkpoint, **(rules or {}))
         # the observations it reads: the task's, and those it needs (the TIAGo++'s lidar guard)
         self.keys = ("rgb", "depth", "gps", "compass", "objectgoal") + tuple(
             NEEDS[need] for need in sorted(self.policy.needs))
@@ -429,7 +433,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                   progress: bool = True, learner: str | None = None, expert_share: float = 0.0,
                   skip_houses: int = 0, camera: dict | None = None, backend: str = "local",
                   address: str | None = None, shard: str | None = None,
-                  cells: str | None = None) -> "DemoSet":
+                  cells: str | None = None, learner_rules: dict | None = None) -> "DemoSet":
     """Collect (or resume collecting) `episodes` expert demonstrations into folder `out`.
 
     `camera`: Benchmark.camera's keywords (preset=NAME and CameraSpec fields) for another
@@ -437,7 +441,8 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
 
     With `learner` (a checkpoint), a DAgger round: the learner drives and the expert labels
     (experts.run_expert_episode's driver), with `expert_share` of the free steps run by the
-    expert. `skip_houses` starts at the split's house of that number, so a round can use
+    expert, under `learner_rules` (LearnedPolicy's inference keywords; none: the checkpoint's
+    own). `skip_houses` starts at the split's house of that number, so a round can use
     houses no earlier demos saw.
 
     `backend` "ray": the houses run as Ray tasks on the cluster at `address` (None: a local
@@ -462,6 +467,11 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     if learner:
         read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
         learner_sha256 = file_sha256(learner)
+    unknown = sorted(set(learner_rules or {}) - set(INFERENCE_DEFAULTS))
+    if unknown or (learner_rules and not learner):
+        raise RimbenchError(f"demos: learner_rules {sorted(learner_rules)}: "
+                            + (f"unknown {unknown} (known: {', '.join(INFERENCE_DEFAULTS)})" if unknown
+                               else "need a learner"))
     bench = get_benchmark(benchmark)
     spec = bench.camera(**(camera or {}))
     World(spec, embodiment=bench.embodiment)   # an unreachable height or tilt fails before any work
@@ -477,7 +487,7 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
                         encoder=encoder, encoder_fingerprint=load_encoder(encoder).fingerprint,
                         seed=seed, perturb=perturb, face_goal=bool(face_goal),
                         inside_steps=int(inside_steps), learner=str(learner or ""),
-                        learner_sha256=learner_sha256,
+                        learner_sha256=learner_sha256, learner_rules=dict(learner_rules or {}),
                         expert_share=float(expert_share) if learner else 1.0,
                         skip_houses=int(skip_houses), camera=spec.to_dict(),
                         shard=f"{shard_part[0]}/{shard_part[1]}" if shard_part else "",

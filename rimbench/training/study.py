@@ -688,12 +688,14 @@ class _StudyRun:
         return {"checkpoint": str(export), "trained": str(best)}
 
     def _dagger_round(self, variant: Variant, round_: int, learner: str) -> str:
-        """DAgger round `round_`: `learner` drives, the expert labels; each round on houses
-        after the previous round's."""
+        """DAgger round `round_`: `learner` drives under the rules it is evaluated with (the
+        recipe's inference rules, the variant's lidar guard), the expert labels; each round on
+        houses after the previous round's."""
         d = self.study.recipe["dagger"]
         folder = self.out / "demos" / f"{variant.name}-dagger-{round_}"
         skip = d["skip_houses"] + (round_ - 1) * math.ceil(d["episodes"] / d["per_house"])
-        spec = {"learner_sha256": file_sha256(learner), "dagger": d, "skip_houses": skip,
+        rules = {**self.study.recipe["inference"], "lidar_guard": variant.lidar_guard}
+        spec = {"learner_sha256": file_sha256(learner), "learner_rules": rules, "dagger": d, "skip_houses": skip,
                 "camera": variant.spec.to_dict(), "encoder": self.study.demos["encoder"],
                 **_cells_spec(self.study.demos)}
 
@@ -701,7 +703,8 @@ class _StudyRun:
             collect_demos(folder, benchmark=variant.benchmark, split=d["split"],
                           episodes=d["episodes"], expert=d["expert"], workers=self.workers,
                           per_house=d["per_house"], encoder=self.study.demos["encoder"],
-                          learner=learner, expert_share=d["expert_share"], skip_houses=skip,
+                          learner=learner, learner_rules=rules, expert_share=d["expert_share"],
+                          skip_houses=skip,
                           camera=variant.camera, progress=self.progress,
                           cells=_cells_argument(self.study.demos),   # as the first demos
                           command=f"rimbench study {self.study.path}")

@@ -861,6 +861,29 @@ def test_dagger_round_the_learner_drives_and_the_expert_labels(demo_dir, checkpo
                       progress=False)
 
 
+def test_a_dagger_learner_drives_under_the_rules_it_is_given(demo_dir, checkpoints, encoder_file,
+                                                             tmp_path):
+    """learner_rules (a study's inference rules): the round's learner samples its moves as
+    it is evaluated, the manifest records the rules, and an unknown rule is refused."""
+    from rimbench.policies.base import PolicyContext
+    from rimbench.training import demos
+
+    context = PolicyContext.from_benchmark(BENCH, num_envs=1, measure_camera=False)
+    assert not demos._Learner(str(checkpoints["gru"]), context).policy.sample
+    assert demos._Learner(str(checkpoints["gru"]), context, {"sample": True}).policy.sample
+    out = tmp_path / "sampled"
+    rounds = collect_demos(out, benchmark=BENCH, split="val", episodes=1, per_house=1,
+                           expert="explore", encoder=encoder_file, progress=False,
+                           learner=str(checkpoints["gru"]), learner_rules={"sample": True},
+                           expert_share=0.0, skip_houses=1)
+    assert rounds.config.learner_rules == {"sample": True}
+    assert DemoSet(out).config.learner_rules == {"sample": True}   # as read back
+    with pytest.raises(RimbenchError, match=r"learner_rules \['temperature'\]: unknown"):
+        collect_demos(tmp_path / "bad", benchmark=BENCH, split="val", episodes=1, per_house=1,
+                      encoder=encoder_file, learner=str(checkpoints["gru"]),
+                      learner_rules={"temperature": 0.5}, progress=False)
+
+
 @pytest.mark.slow
 def test_dagger_round_driven_by_a_lidar_guarded_learner(tmp_path):
     """The shipped objectnav-tiago GRU guards its forward moves with the TIAGo++'s lidar, so
