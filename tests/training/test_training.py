@@ -567,21 +567,28 @@ def test_stop_area_stops_only_when_the_goal_fills_enough_of_the_frame(checkpoint
         _fixed_logits_policy(checkpoints["gru"], logits, stop_area=0.02)
 
 
-def test_stop_near_stops_only_when_a_goal_cell_is_near(checkpoints, tmp_path):
-    """stop_near=d on a goal-cells checkpoint (ground-truth cells, so the frame decides): the
-    goal (category 3) fills the top-left cell either way; the policy stops when that cell's
-    depth is 0.8 m and not at 3 m, nor when the goal is nowhere in view; a checkpoint without
-    goal cells and a negative distance are refused."""
+def _test_gru_with(checkpoints, path, **config):
+    """The test GRU's weights saved at `path` in a model with these ModelConfig changes (the
+    parts they add stay as initialised)."""
     import dataclasses
 
     from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
     from rimbench.policies.registry import make_model
 
     plain = load_checkpoint(checkpoints["gru"])
-    config = dataclasses.replace(plain.config, goal_cells=True, cell_source="ground-truth")
+    config = dataclasses.replace(plain.config, **config)
     model = make_model("gru", config)
     model.load_state_dict(plain.state_dict(), strict=False)
-    path = save_checkpoint(tmp_path / "gru-cells-gt.safetensors", model, config, plain.checkpoint_extra)
+    return save_checkpoint(path, model, config, plain.checkpoint_extra)
+
+
+def test_stop_near_stops_only_when_a_goal_cell_is_near(checkpoints, tmp_path):
+    """stop_near=d on a goal-cells checkpoint (ground-truth cells, so the frame decides): the
+    goal (category 3) fills the top-left cell either way; the policy stops when that cell's
+    depth is 0.8 m and not at 3 m, nor when the goal is nowhere in view; a checkpoint without
+    goal cells and a negative distance are refused."""
+    path = _test_gru_with(checkpoints, tmp_path / "gru-cells-gt.safetensors", goal_cells=True,
+                          cell_source="ground-truth")
     logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
     for goal_depth, goal_id, want in ((0.8, 3, Action.STOP), (3.0, 3, Action.MOVE_FORWARD),
                                       (0.8, 5, Action.MOVE_FORWARD)):
@@ -602,16 +609,8 @@ def test_ground_truth_detector_policy_reads_the_semantic_frame(checkpoints, tmp_
     """A checkpoint trained with detector_source="ground-truth" asks the runner for the
     semantic observation, and its stop gate passes exactly when the frame shows the goal
     (category 3) over the presence fraction; without the frame it is refused."""
-    import dataclasses
-
-    from rimbench.policies.checkpoint import load_checkpoint, save_checkpoint
-    from rimbench.policies.registry import make_model
-
-    plain = load_checkpoint(checkpoints["gru"])
-    config = dataclasses.replace(plain.config, goal_detector=True, detector_source="ground-truth")
-    model = make_model("gru", config)
-    model.load_state_dict(plain.state_dict(), strict=False)
-    path = save_checkpoint(tmp_path / "gru-gt.safetensors", model, config, plain.checkpoint_extra)
+    path = _test_gru_with(checkpoints, tmp_path / "gru-gt.safetensors", goal_detector=True,
+                          detector_source="ground-truth")
     logits = [5.0, 4.0, 1.0, 3.0, 2.0, 0.0]
     for goal_pixels, want in ((True, Action.STOP), (False, Action.MOVE_FORWARD)):
         policy, obs = _fixed_logits_policy(path, logits, stop_gate=0.5)
