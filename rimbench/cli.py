@@ -470,6 +470,9 @@ def demos():
                    "(while they stay inside), so demo stops are not on the region's edge")
 @click.option("--learner", type=click.Path(dir_okay=False), default=None,
               help="DAgger: this checkpoint drives and the expert labels every step")
+@click.option("--learner-inference", default=None, metavar="RULES",
+              help="DAgger: the inference rules the learner drives with, e.g. "
+                   "'sample,stop_gate=0.5' (default: the checkpoint's own)")
 @click.option("--expert-share", type=float, default=0.0, show_default=True,
               help="DAgger: share of the learner's free steps run by the expert instead")
 @click.option("--skip-houses", type=int, default=0, show_default=True,
@@ -484,8 +487,8 @@ def demos():
 @camera_options
 @user_errors
 def demos_collect(benchmark_name, split, episodes, expert, workers, backend, address, per_house,
-                  encoder, seed, perturb, face_goal, inside_steps, learner, expert_share,
-                  skip_houses, shard, out, cells, cell_head, camera):
+                  encoder, seed, perturb, face_goal, inside_steps, learner, learner_inference,
+                  expert_share, skip_houses, shard, out, cells, cell_head, camera):
     """Collect expert demonstrations (resumable: re-run the same command to continue).
 
     The camera is the benchmark's unless camera options say otherwise; it is recorded in
@@ -501,6 +504,8 @@ def demos_collect(benchmark_name, split, episodes, expert, workers, backend, add
                              backend=backend, address=address,
                              seed=seed, perturb=perturb, face_goal=face_goal,
                              inside_steps=inside_steps, learner=learner, expert_share=expert_share,
+                             learner_rules=(parse_inference_rules(learner_inference, "--learner-inference")
+                                            if learner_inference else None),
                              skip_houses=skip_houses, camera=camera or None, shard=shard,
                              cells=cell_head_spec(cells, cell_head),
                              command="rimbench " + shlex.join(sys.argv[1:]))
@@ -811,23 +816,23 @@ def _export_with_rules(checkpoint, export, rules: dict | None) -> None:
     click.echo(f"exported: {exported}" + (f" (inference: {rules})" if rules else ""))
 
 
-def parse_inference_rules(text: str) -> dict:
-    """'sample,stop_gate=0.5' -> {"sample": True, "stop_gate": 0.5}; one-line errors."""
+def parse_inference_rules(text: str, flag: str = "--export-inference") -> dict:
+    """'sample,stop_gate=0.5' -> {"sample": True, "stop_gate": 0.5}; one-line errors naming `flag`."""
     rules: dict = {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         name, _, value = item.partition("=")
         name = name.strip().replace("-", "_")
         if name in ("sample", "sample_stop", "no_reversal"):
             if value and value.lower() not in ("true", "false"):
-                raise RimbenchError(f"--export-inference {item!r}: {name} takes no value (or true/false)")
+                raise RimbenchError(f"{flag} {item!r}: {name} takes no value (or true/false)")
             rules[name] = value.lower() != "false"
         elif name in ("stop_gate", "stop_area", "stop_near", "stop_threshold", "lidar_guard"):
             try:
                 rules[name] = float(value)
             except ValueError:
-                raise RimbenchError(f"--export-inference {item!r}: {name} needs a number") from None
+                raise RimbenchError(f"{flag} {item!r}: {name} needs a number") from None
         else:
-            raise RimbenchError(f"--export-inference {item!r}: unknown rule {name!r} (sample, "
+            raise RimbenchError(f"{flag} {item!r}: unknown rule {name!r} (sample, "
                                 f"sample_stop, no_reversal, stop_gate, stop_area, stop_near, stop_threshold, "
                                 f"lidar_guard)")
     return rules

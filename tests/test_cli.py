@@ -139,6 +139,8 @@ def test_export_inference_rules_parse_or_fail_in_one_line():
                          ("sample=3", "takes no value")):
         with pytest.raises(RimbenchError, match=message):
             parse_inference_rules(bad)
+    with pytest.raises(RimbenchError, match="^--learner-inference 'x': unknown rule"):
+        parse_inference_rules("x", "--learner-inference")
     result = CliRunner().invoke(main, ["train", "--policy", "gru", "--demos", "nowhere",
                                        "--export-inference", "sample"])
     assert result.exit_code != 0 and "--export-inference needs --export" in result.output
