@@ -51,7 +51,8 @@ from rimbench.tasks.actions import NUM_ACTIONS
 from rimbench.tasks.benchmark import get_benchmark
 from rimbench.tasks.targets import semantic_targets
 from rimbench.training.demos import (FORMAT, MANIFEST, MAP_CELL_M, MAP_CELLS, DemoConfig, DemoSet,
-                                     _read_manifest, _ShardColumns, _StepRecorder, _write_npz)
+                                     _full_config, _read_manifest, _ShardColumns, _StepRecorder,
+                                     _write_npz)
 
 RECORDING_FORMAT = "rimbench-recording-1"
 REQUIRED_KEYS = ("rgb", "depth", "action", "goal")
@@ -388,7 +389,7 @@ def recordings_to_demos(source, out, benchmark: str, encoder: str = "small-cnn",
     recs, config, entry = _conversion_plan(source, benchmark, encoder, default_camera, map_cells)
     manifest = _read_manifest(out)
     if manifest is not None and (manifest.get("recordings", {}).get("files") != entry["files"]
-                                 or manifest["config"] != dataclasses.asdict(config)):
+                                 or _full_config(manifest["config"]) != dataclasses.asdict(config)):
         raise RimbenchError(f"{out}: holds demos of other recordings or another encoder; pick "
                             f"another folder")
     enc = load_encoder(encoder)

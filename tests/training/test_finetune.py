@@ -106,7 +106,10 @@ def test_a_written_recording_round_trips_into_a_demo_folder(tmp_path, encoder_fi
     manifest = json.loads((tmp_path / "demos" / "manifest.json").read_text())
     assert manifest["recordings"]["available_targets"] == {"pose": True, "segmentation": True, "map": True}
     assert manifest["config"]["camera"] == CAMERA.to_dict()
-    # a second conversion of the same recordings skips the encoded ones; other recordings are refused
+    # a second conversion of the same recordings skips the encoded ones, also where the folder
+    # was written before a demo-config key existed (here learner_rules); other recordings are refused
+    del manifest["config"]["learner_rules"]
+    (tmp_path / "demos" / "manifest.json").write_text(json.dumps(manifest))
     recordings_to_demos(rec_dir, tmp_path / "demos", benchmark=BENCH, encoder=encoder_file, progress=False)
     write_recording(rec_dir / "b.npz", **_episode(rng), camera=CAMERA)
     with pytest.raises(RimbenchError, match="other recordings"):
