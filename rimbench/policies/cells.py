@@ -224,6 +224,14 @@ class CellDetector:
     def num_categories(self) -> int:
         return self.head.num_categories
 
+    @property
+    def rgb_dim(self) -> int:      # the features it gives are its encoder's
+        return self.encoder.rgb_dim
+
+    @property
+    def depth_dim(self) -> int:
+        return self.encoder.depth_dim
+
     def detect(self, rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Frames -> (rgb features, depth features, cells (N, C, G) predicted fractions),
         float32; the features are the encoder's own."""

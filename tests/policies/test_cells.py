@@ -146,6 +146,18 @@ def test_goal_nearest_reads_the_nearest_cell_showing_the_goal():
     np.testing.assert_allclose(got.numpy(), [1.0, np.inf, 4.0], rtol=1e-6)
 
 
+def test_a_house_without_episodes_gives_empty_cell_shards():
+    """A demo house that yields no episode (a DAgger round's, with goal cells) writes empty
+    columns of the right widths; it once failed on the detector's feature size."""
+    from rimbench.training.demos import _ShardColumns
+
+    detector = cell_detector(seed=1)
+    arrays = _ShardColumns(cells=True).arrays([], detector, map_cells=48, num_categories=21)
+    assert arrays["rgb"].shape == (0, detector.encoder.rgb_dim)
+    assert arrays["depth"].shape == (0, detector.encoder.depth_dim)
+    assert arrays["cells"].shape == (0, 21, CELLS) and arrays["offsets"].tolist() == [0]
+
+
 def test_the_goal_cells_reach_the_action_logits():
     """A goal_cells model's logits move with the goal's cells and not with another
     category's: the signal enters through the goal, as the detector's does."""
