@@ -363,7 +363,7 @@ def _read_manifest(out: Path) -> dict | None:
 
 
 def _check_collect_options(episodes: int, per_house: int, workers: int, perturb: float,
-                           expert_share: float, learner, skip_houses: int) -> None:
+                           expert_share: float, learner, skip_houses: int, learner_rules: dict) -> None:
     if episodes < 1 or per_house < 1 or workers < 1:
         raise RimbenchError(f"demos: episodes={episodes}, per_house={per_house} and workers={workers} "
                             f"must be >= 1")
@@ -375,6 +375,11 @@ def _check_collect_options(episodes: int, per_house: int, workers: int, perturb:
         raise RimbenchError("demos: a learner-driven (DAgger) collection takes no --perturb")
     if skip_houses < 0:
         raise RimbenchError(f"demos: skip_houses={skip_houses} must be >= 0")
+    unknown = sorted(set(learner_rules) - set(INFERENCE_DEFAULTS))
+    if unknown or (learner_rules and not learner):
+        raise RimbenchError(f"demos: learner_rules {sorted(learner_rules)}: "
+                            + (f"unknown {unknown} (known: {', '.join(INFERENCE_DEFAULTS)})" if unknown
+                               else "need a learner"))
 
 
 def _done_shards(out: Path, manifest: dict | None, config: DemoConfig) -> dict[int, dict]:
@@ -462,16 +467,11 @@ def collect_demos(out, benchmark: str = "objectnav-tiago", split: str = "train",
     if backend == "ray":
         import_ray()   # the install hint before any work
     _check_collect_options(episodes, per_house, 1 if workers is None and backend == "ray" else workers,
-                           perturb, expert_share, learner, skip_houses)
+                           perturb, expert_share, learner, skip_houses, learner_rules or {})
     learner_sha256 = ""
     if learner:
         read_checkpoint_meta(learner)   # a bad checkpoint fails before any work
         learner_sha256 = file_sha256(learner)
-    unknown = sorted(set(learner_rules or {}) - set(INFERENCE_DEFAULTS))
-    if unknown or (learner_rules and not learner):
-        raise RimbenchError(f"demos: learner_rules {sorted(learner_rules)}: "
-                            + (f"unknown {unknown} (known: {', '.join(INFERENCE_DEFAULTS)})" if unknown
-                               else "need a learner"))
     bench = get_benchmark(benchmark)
     spec = bench.camera(**(camera or {}))
     World(spec, embodiment=bench.embodiment)   # an unreachable height or tilt fails before any work

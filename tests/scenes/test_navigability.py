@@ -6,7 +6,6 @@ Every layout is a small hand-made MJCF string; analytic answers are computed her
 from __future__ import annotations
 
 import math
-import time
 
 import cv2
 import mujoco
@@ -539,18 +538,15 @@ def random_house_grid(n=600, res=0.05, seed=0) -> OccupancyGrid:
     return OccupancyGrid((0.0, 0.0), res, occ)
 
 
-def test_speed_600x600():
+def test_a_600x600_field_reaches_the_component_and_its_path_is_navigable():
+    """A house-sized grid (its speed: benchmarks/planner_speed.py; no wall-clock asserts in
+    tests, the machines are shared)."""
     nav = navigation_mesh(random_house_grid(), 0.27).largest_component()
     rng = np.random.default_rng(0)
-    t0 = time.perf_counter()
     f = GeodesicField(nav, nav.sample(rng, 5))
-    dt = time.perf_counter() - t0
     assert np.isfinite(f.distance[nav.navigable]).mean() > 0.99
-    assert dt < 2.0, dt  # ~0.1 s measured; loose for slow CI machines
     start = nav.sample(rng, 1)[0]
-    t0 = time.perf_counter()
     path = f.shortest_path(start)
-    assert time.perf_counter() - t0 < 2.0
     assert np.all(nav.is_navigable(sample_polyline(path, 0.01)))
     d = f.distance_at(start)
     assert abs(path_length(path) - d) <= 0.02 * d + 0.03
