@@ -817,24 +817,25 @@ def _export_with_rules(checkpoint, export, rules: dict | None) -> None:
 
 
 def parse_inference_rules(text: str, flag: str = "--export-inference") -> dict:
-    """'sample,stop_gate=0.5' -> {"sample": True, "stop_gate": 0.5}; one-line errors naming `flag`."""
+    """'sample,stop_gate=0.5' -> {"sample": True, "stop_gate": 0.5}; one-line errors naming
+    `flag`. The rules and their kinds (switch or number) are LearnedPolicy's defaults'."""
+    from rimbench.policies.learned import INFERENCE_DEFAULTS
+
     rules: dict = {}
     for item in filter(None, (t.strip() for t in text.split(","))):
         name, _, value = item.partition("=")
         name = name.strip().replace("-", "_")
-        if name in ("sample", "sample_stop", "no_reversal"):
+        if name not in INFERENCE_DEFAULTS:
+            raise RimbenchError(f"{flag} {item!r}: unknown rule {name!r} ({', '.join(INFERENCE_DEFAULTS)})")
+        if isinstance(INFERENCE_DEFAULTS[name], bool):
             if value and value.lower() not in ("true", "false"):
                 raise RimbenchError(f"{flag} {item!r}: {name} takes no value (or true/false)")
             rules[name] = value.lower() != "false"
-        elif name in ("stop_gate", "stop_area", "stop_near", "stop_threshold", "lidar_guard"):
+        else:
             try:
                 rules[name] = float(value)
             except ValueError:
                 raise RimbenchError(f"{flag} {item!r}: {name} needs a number") from None
-        else:
-            raise RimbenchError(f"{flag} {item!r}: unknown rule {name!r} (sample, "
-                                f"sample_stop, no_reversal, stop_gate, stop_area, stop_near, stop_threshold, "
-                                f"lidar_guard)")
     return rules
 
 

@@ -120,11 +120,16 @@ def quantized(x: torch.Tensor) -> torch.Tensor:
     return torch.round(x.clamp(0.0, 1.0) * 255.0) / 255.0
 
 
+def goal_shares(cells: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """cells (…, C, G), goal (…) long -> (…, G): each cell's share of the goal category."""
+    index = goal.reshape(*goal.shape, 1, 1).expand(*goal.shape, 1, cells.shape[-1])
+    return cells.gather(-2, index).squeeze(-2)
+
+
 def goal_cell_features(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
     """cells (…, C, G) fractions, depth (…, G) in [0, 1], goal (…) long -> (…, 2G):
     [sqrt(goal fraction) per cell, the same times the cell's depth]."""
-    index = goal.reshape(*goal.shape, 1, 1).expand(*goal.shape, 1, cells.shape[-1])
-    root = cells.gather(-2, index).squeeze(-2).clamp_min(0.0).sqrt()
+    root = goal_shares(cells, goal).clamp_min(0.0).sqrt()
     return torch.cat([root, root * depth.to(root.dtype)], dim=-1)
 
 
@@ -132,8 +137,7 @@ def goal_nearest(cells: torch.Tensor, depth: torch.Tensor, goal: torch.Tensor, f
                  share: float = 0.1) -> torch.Tensor:
     """cells (…, C, G), depth (…, G) in [0, 1], goal (…) long -> (…) metres: the smallest
     median depth of the cells where the goal's share is >= share (inf where none is)."""
-    index = goal.reshape(*goal.shape, 1, 1).expand(*goal.shape, 1, cells.shape[-1])
-    mine = cells.gather(-2, index).squeeze(-2) >= share
+    mine = goal_shares(cells, goal) >= share
     metres = depth.to(torch.float32) * float(far)
     return torch.where(mine, metres, torch.full_like(metres, float("inf"))).amin(-1)
 
